@@ -1,0 +1,9 @@
+//! The learning core of audio2rig: WAV decoding and features, the animation formats, curve math,
+//! metrics and baselines, and (with the networks) training and inference. It knows nothing about
+//! folders, queues or SQLite.
+
+pub mod curve;
+pub mod device;
+pub mod error;
+
+pub use error::{Error, Result};

@@ -1,0 +1,3 @@
+//! The `audio2rig` binary's logic: command line, config, watcher, scheduler, local API.
+
+pub mod cli;

@@ -1,0 +1,3 @@
+fn main() -> std::process::ExitCode {
+    audio2rig_daemon::cli::main()
+}
