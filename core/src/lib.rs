@@ -2,8 +2,10 @@
 //! metrics and baselines, and (with the networks) training and inference. It knows nothing about
 //! folders, queues or SQLite.
 
+pub mod audio;
 pub mod curve;
 pub mod device;
 pub mod error;
+pub mod formats;
 
 pub use error::{Error, Result};

@@ -1,0 +1,1 @@
+//! Audio: WAV decoding, resampling to 16 kHz mono, log-mel features.
