@@ -3,9 +3,11 @@
 //! folders, queues or SQLite.
 
 pub mod audio;
+pub mod character;
 pub mod curve;
 pub mod device;
 pub mod error;
 pub mod formats;
+pub mod metrics;
 
 pub use error::{Error, Result};

@@ -1,0 +1,177 @@
+//! The character config (TOML): name, frame rate, emotion names and the face parts, each a list of
+//! channel patterns. A channel belongs to the first part whose patterns match it.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use crate::{Error, Result};
+
+/// The six emotions a character gets when its config names none.
+pub const DEFAULT_EMOTIONS: [&str; 6] = ["neutral", "happy", "sad", "angry", "fearful", "surprised"];
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Character {
+    pub name: String,
+    #[serde(default = "default_fps")]
+    pub fps: f64,
+    #[serde(default = "default_emotions")]
+    pub emotions: Vec<String>,
+    #[serde(default = "default_parts", rename = "part")]
+    pub parts: Vec<Part>,
+}
+
+/// A face part: the channels one set of networks animates.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Part {
+    pub name: String,
+    /// Glob patterns (`*` any run, `?` one character), matched case-insensitively against the whole
+    /// `node.attribute` channel name.
+    pub patterns: Vec<String>,
+    /// Gaussian smoothing of the part's curves, sigma in frames (0 = none).
+    #[serde(default)]
+    pub smooth: f64,
+}
+
+fn default_fps() -> f64 {
+    24.0
+}
+
+fn default_emotions() -> Vec<String> {
+    DEFAULT_EMOTIONS.iter().map(|s| s.to_string()).collect()
+}
+
+/// DESIGN.md's example parts; teeth, lips and cheeks move with the mouth.
+fn default_parts() -> Vec<Part> {
+    let part = |name: &str, patterns: &[&str]| Part {
+        name: name.into(),
+        patterns: patterns.iter().map(|s| s.to_string()).collect(),
+        smooth: 0.0,
+    };
+    vec![
+        part("mouth", &["*mouth*", "*jaw*", "*lip*", "*tooth*", "*teeth*", "*cheek*", "*chin*"]),
+        part("tongue", &["*tongue*"]),
+        part("upper", &["*brow*", "*eye*", "*nose*", "*lid*"]),
+    ]
+}
+
+impl Character {
+    /// A character with the default emotions and parts.
+    pub fn new(name: impl Into<String>, fps: f64) -> Self {
+        Character { name: name.into(), fps, emotions: default_emotions(), parts: default_parts() }
+    }
+
+    pub fn read(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        Self::from_toml(&text, path)
+    }
+
+    pub fn from_toml(text: &str, path: &Path) -> Result<Self> {
+        let character: Character =
+            toml::from_str(text).map_err(|e| Error::format(path, format!("bad character config: {e}")))?;
+        character.validate().map_err(|reason| Error::format(path, reason))?;
+        Ok(character)
+    }
+
+    fn validate(&self) -> std::result::Result<(), String> {
+        if self.name.trim().is_empty() {
+            return Err("`name` is empty".into());
+        }
+        if !(self.fps.is_finite() && self.fps > 0.0) {
+            return Err(format!("`fps` must be a positive number, got {}", self.fps));
+        }
+        if self.emotions.is_empty() {
+            return Err("`emotions` is empty: give at least one emotion name".into());
+        }
+        let mut seen = std::collections::HashSet::new();
+        for part in &self.parts {
+            if !seen.insert(part.name.as_str()) {
+                return Err(format!("part `{}` is defined twice", part.name));
+            }
+            if part.patterns.is_empty() {
+                return Err(format!("part `{}` has no patterns", part.name));
+            }
+            if !(part.smooth.is_finite() && part.smooth >= 0.0) {
+                return Err(format!("part `{}`: `smooth` must be >= 0", part.name));
+            }
+        }
+        Ok(())
+    }
+
+    /// The part a channel belongs to: the first whose patterns match, if any.
+    pub fn part_of(&self, channel: &str) -> Option<&Part> {
+        self.parts.iter().find(|p| p.patterns.iter().any(|pat| glob_match(pat, channel)))
+    }
+}
+
+/// Case-insensitive glob match of the whole text: `*` any run (also empty), `?` one character.
+pub fn glob_match(pattern: &str, text: &str) -> bool {
+    let p: Vec<char> = pattern.to_lowercase().chars().collect();
+    let t: Vec<char> = text.to_lowercase().chars().collect();
+    // Iterative matcher with backtracking to the last star: linear in practice, no recursion.
+    let (mut pi, mut ti) = (0, 0);
+    let mut star: Option<(usize, usize)> = None;
+    while ti < t.len() {
+        if pi < p.len() && (p[pi] == '?' || p[pi] == t[ti]) {
+            pi += 1;
+            ti += 1;
+        } else if pi < p.len() && p[pi] == '*' {
+            star = Some((pi, ti));
+            pi += 1;
+        } else if let Some((sp, st)) = star {
+            pi = sp + 1;
+            ti = st + 1;
+            star = Some((sp, st + 1));
+        } else {
+            return false;
+        }
+    }
+    p[pi..].iter().all(|&c| c == '*')
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn globs() {
+        assert!(glob_match("*mouth*", "FgBlendShape.mouth_funnel_dl"));
+        assert!(glob_match("*JAW*", "jaw_ctrl.translateY"));
+        assert!(glob_match("jaw_ctrl.translate?", "jaw_ctrl.translateY"));
+        assert!(!glob_match("*tongue", "tongue_ctrl.rx"));
+        assert!(glob_match("*", ""));
+        assert!(!glob_match("a*b", "acbd"));
+    }
+
+    #[test]
+    fn first_matching_part_wins() {
+        let c = Character::new("shirley", 30.0);
+        assert_eq!(c.part_of("FgBlendShape.mouth_funnel_dl").unwrap().name, "mouth");
+        assert_eq!(c.part_of("FgBlendShape.tongue_d").unwrap().name, "tongue");
+        assert_eq!(c.part_of("FgBlendShape.brow_raise_l").unwrap().name, "upper");
+        assert!(c.part_of("head_ctrl.rotateY").is_none());
+    }
+
+    #[test]
+    fn reads_toml_and_names_bad_keys() {
+        let text = r#"
+            name = "shirley"
+            fps = 30
+            emotions = ["happy", "sad"]
+            [[part]]
+            name = "mouth"
+            patterns = ["*mouth*"]
+            smooth = 1.5
+        "#;
+        let c = Character::from_toml(text, Path::new("shirley.toml")).unwrap();
+        assert_eq!(c.parts.len(), 1);
+        assert_eq!(c.emotions, ["happy", "sad"]);
+        let bad = Character::from_toml("name = \"x\"\nfsp = 30\n", Path::new("x.toml")).unwrap_err();
+        let msg = bad.to_string();
+        assert!(msg.contains("x.toml") && msg.contains("fsp"), "{msg}");
+        let bad = Character::from_toml("name = \"x\"\nfps = -1\n", Path::new("x.toml")).unwrap_err();
+        assert!(bad.to_string().contains("fps"));
+    }
+}

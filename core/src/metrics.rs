@@ -1,0 +1,208 @@
+//! The metrics of DESIGN.md (a contract: `eval` and the benchmarks report exactly these).
+
+use serde::Serialize;
+
+/// One channel of a take as the metrics see it: its value at every frame and its key frames.
+#[derive(Debug, Clone, Default)]
+pub struct Series {
+    pub values: Vec<f64>,
+    pub key_frames: Vec<f64>,
+}
+
+/// Scores of a prediction against the truth over a set of channels.
+#[derive(Debug, Clone, Copy, Serialize, PartialEq)]
+pub struct Scores {
+    /// 1 - MSE / MSE of the training mean pose, pooled over channels and frames.
+    pub skill: f64,
+    /// Mean absolute error, in value units.
+    pub mae: f64,
+    /// Mean Pearson correlation over channels whose held-out std exceeds [`CORR_MIN_STD`]
+    /// (NaN, written as null, when none does).
+    pub corr: f64,
+    /// MAE of the per-frame differences.
+    pub vel_mae: f64,
+    /// Mean |second difference| of the prediction over that of the truth (1: as smooth as the truth).
+    pub jitter_ratio: f64,
+    /// Predicted keys / truth keys, summed over channels.
+    pub key_count_ratio: f64,
+    /// F1 of key frames matched one-to-one within [`KEY_MATCH_FRAMES`].
+    pub key_f1: f64,
+    pub channels: usize,
+    pub frames: usize,
+}
+
+/// Channels stiller than this on the held-out take are left out of `corr` (their correlation is
+/// mostly noise).
+pub const CORR_MIN_STD: f64 = 0.02;
+/// Two keys match when they are at most this many frames apart.
+pub const KEY_MATCH_FRAMES: f64 = 2.0;
+
+/// Scores `pred` against `truth`, channel by channel (same order, same lengths), with
+/// `train_mean[c]` the training mean of channel c (the still face `skill` is measured against).
+pub fn score(truth: &[Series], pred: &[Series], train_mean: &[f64]) -> Scores {
+    assert_eq!(truth.len(), pred.len(), "truth and prediction must have the same channels");
+    assert_eq!(truth.len(), train_mean.len(), "one training mean per channel");
+    let mut sse = 0.0;
+    let mut sse_mean = 0.0;
+    let mut abs = 0.0;
+    let mut vel_abs = 0.0;
+    let mut jitter_pred = 0.0;
+    let mut jitter_truth = 0.0;
+    let (mut n, mut n_vel, mut n_acc) = (0usize, 0usize, 0usize);
+    let mut corrs = Vec::new();
+    let (mut tp, mut pred_keys, mut truth_keys) = (0usize, 0usize, 0usize);
+    for ((t, p), &mean) in truth.iter().zip(pred).zip(train_mean) {
+        assert_eq!(t.values.len(), p.values.len(), "truth and prediction must cover the same frames");
+        for (&tv, &pv) in t.values.iter().zip(&p.values) {
+            sse += (pv - tv).powi(2);
+            sse_mean += (mean - tv).powi(2);
+            abs += (pv - tv).abs();
+            n += 1;
+        }
+        let (td, pd) = (diff(&t.values), diff(&p.values));
+        for (a, b) in td.iter().zip(&pd) {
+            vel_abs += (a - b).abs();
+            n_vel += 1;
+        }
+        let (tdd, pdd) = (diff(&td), diff(&pd));
+        jitter_truth += tdd.iter().map(|v| v.abs()).sum::<f64>();
+        jitter_pred += pdd.iter().map(|v| v.abs()).sum::<f64>();
+        n_acc += tdd.len();
+        if std(&t.values) > CORR_MIN_STD {
+            corrs.push(pearson(&t.values, &p.values));
+        }
+        tp += matched_keys(&t.key_frames, &p.key_frames, KEY_MATCH_FRAMES);
+        pred_keys += p.key_frames.len();
+        truth_keys += t.key_frames.len();
+    }
+    let ratio = |a: f64, b: f64| if b > 0.0 { a / b } else { f64::NAN };
+    let precision = ratio(tp as f64, pred_keys as f64);
+    let recall = ratio(tp as f64, truth_keys as f64);
+    let key_f1 = if tp == 0 {
+        if pred_keys + truth_keys == 0 { f64::NAN } else { 0.0 }
+    } else {
+        2.0 * precision * recall / (precision + recall)
+    };
+    Scores {
+        skill: 1.0 - ratio(sse, sse_mean),
+        mae: ratio(abs, n as f64),
+        corr: if corrs.is_empty() { f64::NAN } else { corrs.iter().sum::<f64>() / corrs.len() as f64 },
+        vel_mae: ratio(vel_abs, n_vel as f64),
+        jitter_ratio: ratio(jitter_pred / n_acc.max(1) as f64, jitter_truth / n_acc.max(1) as f64),
+        key_count_ratio: ratio(pred_keys as f64, truth_keys as f64),
+        key_f1,
+        channels: truth.len(),
+        frames: truth.first().map_or(0, |t| t.values.len()),
+    }
+}
+
+fn diff(v: &[f64]) -> Vec<f64> {
+    v.windows(2).map(|w| w[1] - w[0]).collect()
+}
+
+fn mean(v: &[f64]) -> f64 {
+    v.iter().sum::<f64>() / v.len().max(1) as f64
+}
+
+/// Population standard deviation.
+pub fn std(v: &[f64]) -> f64 {
+    let m = mean(v);
+    (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / v.len().max(1) as f64).sqrt()
+}
+
+/// Pearson correlation; 0 when the prediction is constant (a still channel explains nothing).
+fn pearson(a: &[f64], b: &[f64]) -> f64 {
+    let (ma, mb) = (mean(a), mean(b));
+    let (mut cov, mut va, mut vb) = (0.0, 0.0, 0.0);
+    for (x, y) in a.iter().zip(b) {
+        cov += (x - ma) * (y - mb);
+        va += (x - ma).powi(2);
+        vb += (y - mb).powi(2);
+    }
+    if va <= 0.0 || vb <= 0.0 { 0.0 } else { cov / (va * vb).sqrt() }
+}
+
+/// Size of the largest one-to-one matching of key frames within `tolerance`. Both lists are
+/// sorted here; on sorted lists the greedy two-pointer walk is optimal for interval matching.
+pub fn matched_keys(truth: &[f64], pred: &[f64], tolerance: f64) -> usize {
+    let sorted = |v: &[f64]| {
+        let mut v = v.to_vec();
+        v.sort_by(f64::total_cmp);
+        v
+    };
+    let (t, p) = (sorted(truth), sorted(pred));
+    let (mut i, mut j, mut matched) = (0, 0, 0);
+    while i < t.len() && j < p.len() {
+        if (t[i] - p[j]).abs() <= tolerance {
+            matched += 1;
+            i += 1;
+            j += 1;
+        } else if t[i] < p[j] {
+            i += 1;
+        } else {
+            j += 1;
+        }
+    }
+    matched
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn series(values: &[f64], keys: &[f64]) -> Series {
+        Series { values: values.to_vec(), key_frames: keys.to_vec() }
+    }
+
+    #[test]
+    fn perfect_prediction_scores_one_and_mean_pose_zero() {
+        let truth = [series(&[0.0, 0.5, 1.0, 0.5, 0.0], &[0.0, 2.0, 4.0])];
+        let perfect = score(&truth, &truth, &[0.4]);
+        assert_eq!(perfect.skill, 1.0);
+        assert_eq!(perfect.mae, 0.0);
+        assert!((perfect.corr - 1.0).abs() < 1e-12);
+        assert_eq!(perfect.jitter_ratio, 1.0);
+        assert_eq!(perfect.key_f1, 1.0);
+        assert_eq!(perfect.key_count_ratio, 1.0);
+        let still = [series(&[0.4; 5], &[0.0, 4.0])];
+        let mean_pose = score(&truth, &still, &[0.4]);
+        assert_eq!(mean_pose.skill, 0.0);
+        assert_eq!(mean_pose.corr, 0.0);
+        assert_eq!(mean_pose.jitter_ratio, 0.0);
+    }
+
+    #[test]
+    fn worked_example() {
+        // Truth 0,1,0,1 (mean 0.5 in training); prediction 0,0.5,0.5,1.
+        let truth = [series(&[0.0, 1.0, 0.0, 1.0], &[0.0, 1.0, 2.0, 3.0])];
+        let pred = [series(&[0.0, 0.5, 0.5, 1.0], &[0.0, 3.0])];
+        let s = score(&truth, &pred, &[0.5]);
+        // SSE = 0.25 + 0.25 = 0.5; SSE of the mean pose = 4 x 0.25 = 1.
+        assert!((s.skill - 0.5).abs() < 1e-12);
+        assert!((s.mae - 0.25).abs() < 1e-12);
+        // Velocities: truth 1,-1,1; prediction 0.5,0,0.5 -> |0.5|,|1|,|0.5| -> mean 2/3.
+        assert!((s.vel_mae - 2.0 / 3.0).abs() < 1e-12);
+        // Second differences: truth -2,2 (mean 2); prediction -0.5,0.5 (mean 0.5).
+        assert!((s.jitter_ratio - 0.25).abs() < 1e-12);
+        // Keys: 2 of 4 truth keys matched, 2 of 2 predicted: P 1, R 0.5, F1 2/3.
+        assert!((s.key_f1 - 2.0 / 3.0).abs() < 1e-12);
+        assert!((s.key_count_ratio - 0.5).abs() < 1e-12);
+        // Pearson of (0,1,0,1) and (0,.5,.5,1): cov 0.25/4... = 1/sqrt(2).
+        assert!((s.corr - 0.5f64.sqrt()).abs() < 1e-12);
+    }
+
+    #[test]
+    fn key_matching_is_one_to_one() {
+        // Two predicted keys near one truth key match it once.
+        assert_eq!(matched_keys(&[10.0], &[9.0, 11.0], 2.0), 1);
+        assert_eq!(matched_keys(&[10.0, 13.0], &[11.0, 12.0], 2.0), 2);
+        assert_eq!(matched_keys(&[10.0], &[13.0], 2.0), 0);
+    }
+
+    #[test]
+    fn still_channels_are_left_out_of_corr() {
+        let truth = [series(&[0.0, 0.001, 0.0], &[]), series(&[0.0, 1.0, 0.0], &[])];
+        let pred = [series(&[0.5, 0.0, 0.5], &[]), series(&[0.0, 1.0, 0.0], &[])];
+        assert!((score(&truth, &pred, &[0.0, 0.3]).corr - 1.0).abs() < 1e-12);
+    }
+}
