@@ -24,6 +24,20 @@ need() { command -v "$1" >/dev/null 2>&1 || { log "missing $1: $2"; exit 1; }; }
 need cargo "install Rust (rustup) first"
 need python3 "install Python 3.9+ first"
 
+# The checks scripts/test.sh runs.
+for component in rustfmt clippy; do
+  if ! cargo "${component/rustfmt/fmt}" --version >/dev/null 2>&1; then
+    command -v rustup >/dev/null 2>&1 && rustup component add "$component"
+  fi
+done
+# Plots label their axes with DejaVu Sans; without it they are drawn without text.
+if [ ! -f /usr/share/fonts/truetype/dejavu/DejaVuSans.ttf ] && [ "$(id -u)" = 0 ] \
+  && command -v apt-get >/dev/null 2>&1; then
+  log "installing fonts-dejavu-core for plot labels"
+  (apt-get update -qq && apt-get install -y -qq fonts-dejavu-core) >/dev/null 2>&1 \
+    || log "could not install fonts-dejavu-core: plots will have no labels"
+fi
+
 if [ ! -f "$dest/.complete" ]; then
   mkdir -p "$wheels"
   for pin in "${pins[@]}"; do

@@ -9,5 +9,7 @@ pub mod device;
 pub mod error;
 pub mod formats;
 pub mod metrics;
+pub mod plot;
+pub mod synthetic;
 
 pub use error::{Error, Result};

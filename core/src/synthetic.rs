@@ -1,0 +1,199 @@
+//! A small synthetic character, for tests and the demo where no real data is at hand. Everything
+//! made here is SYNTHETIC: tone "syllables" rather than speech, and controller curves computed from
+//! the audio by fixed rules. It exercises the whole pipeline; it says nothing about quality on
+//! real animation.
+
+use std::collections::BTreeMap;
+use std::f64::consts::TAU;
+
+use crate::curve::{self, Key, Reduction};
+
+/// Sample rate of the synthetic audio (the features' rate, so no resampling is involved).
+pub const SAMPLE_RATE: u32 = 16_000;
+
+/// The channels of the synthetic character, in order. The last one never moves (it tests that
+/// constant channels are dropped).
+pub const CHANNELS: [&str; 5] =
+    ["jaw_ctrl.translateY", "mouth_ctrl.wide", "tongue_ctrl.up", "brow_ctrl.raise", "head_ctrl.rotateY"];
+
+/// One synthetic shot: audio and its animation.
+#[derive(Debug, Clone)]
+pub struct Shot {
+    pub audio: Vec<f32>,
+    pub fps: f64,
+    pub start_frame: i64,
+    pub emotion: BTreeMap<String, f64>,
+    /// Per channel (in [`CHANNELS`] order): its animator-style keys and its value at every frame.
+    pub channels: Vec<(String, Vec<Key>, Vec<f64>)>,
+}
+
+/// A deterministic generator (SplitMix64): the same seed always gives the same shot.
+struct Rng(u64);
+
+impl Rng {
+    fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+    /// Uniform in [lo, hi).
+    fn range(&mut self, lo: f64, hi: f64) -> f64 {
+        lo + (hi - lo) * (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
+    }
+}
+
+/// A syllable: a voiced stretch with a pitch and a "vowel" (how much energy sits high).
+struct Syllable {
+    start: f64,
+    end: f64,
+    pitch: f64,
+    brightness: f64,
+    loudness: f64,
+}
+
+/// Makes a shot of `seconds` of synthetic "speech" with its animation at `fps`. `sadness` in 0..1
+/// lowers the brows and shrinks the mouth, so that emotion conditioning has something to learn.
+pub fn shot(seed: u64, seconds: f64, fps: f64, start_frame: i64, sadness: f64) -> Shot {
+    let mut rng = Rng(seed);
+    let mut syllables = Vec::new();
+    let mut t = rng.range(0.1, 0.4);
+    while t < seconds - 0.3 {
+        let len = rng.range(0.12, 0.35);
+        syllables.push(Syllable {
+            start: t,
+            end: (t + len).min(seconds),
+            pitch: rng.range(110.0, 220.0),
+            brightness: rng.range(0.0, 1.0),
+            loudness: rng.range(0.4, 1.0),
+        });
+        // Pauses between syllables, now and then a longer one between "words".
+        t += len + if rng.range(0.0, 1.0) < 0.25 { rng.range(0.3, 0.7) } else { rng.range(0.03, 0.12) };
+    }
+
+    let envelope = |s: &Syllable, time: f64| {
+        if time < s.start || time >= s.end {
+            return 0.0;
+        }
+        // Raised-cosine attack and release, 30 ms each.
+        let edge = 0.03f64.min((s.end - s.start) / 2.0);
+        let a = ((time - s.start) / edge).min(1.0);
+        let r = ((s.end - time) / edge).min(1.0);
+        s.loudness * (0.5 - 0.5 * (std::f64::consts::PI * a.min(r)).cos())
+    };
+
+    let n_samples = (seconds * SAMPLE_RATE as f64) as usize;
+    let mut audio = vec![0f32; n_samples];
+    for s in &syllables {
+        let from = (s.start * SAMPLE_RATE as f64) as usize;
+        let to = ((s.end * SAMPLE_RATE as f64) as usize).min(n_samples);
+        for (i, sample) in audio.iter_mut().enumerate().take(to).skip(from) {
+            let time = i as f64 / SAMPLE_RATE as f64;
+            let env = envelope(s, time);
+            // Harmonics of the pitch; bright syllables weight the upper ones (around 2-3 kHz).
+            let mut v = 0.0;
+            for h in 1..=16 {
+                let f = s.pitch * h as f64;
+                let low = (-((f - 600.0) / 400.0).powi(2)).exp();
+                let high = (-((f - 2400.0) / 600.0).powi(2)).exp();
+                v += ((1.0 - s.brightness) * low + s.brightness * high) * (TAU * f * time).sin();
+            }
+            *sample = (0.25 * env * v) as f32;
+        }
+    }
+    // A little noise floor so silence is not digital zero.
+    for sample in &mut audio {
+        *sample += (rng.range(-1.0, 1.0) * 1e-3) as f32;
+    }
+
+    // The animation lags the sound slightly and is smoothed like an animator's curve.
+    let n_frames = (seconds * fps).floor() as usize;
+    let frame_time = |i: usize| (i as f64 + 0.5) / fps;
+    let at = |time: f64, f: &dyn Fn(&Syllable, f64) -> f64| -> f64 {
+        syllables.iter().map(|s| f(s, time)).fold(0.0, f64::max)
+    };
+    let open = |time: f64| at(time - 0.02, &|s, t| envelope(s, t));
+    let wide = |time: f64| at(time - 0.02, &|s, t| envelope(s, t) * s.brightness);
+    let tongue = |time: f64| at(time, &|s, t| envelope(s, t) * (1.0 - s.brightness) * (s.pitch - 110.0) / 110.0);
+    let mouth_scale = 1.0 - 0.4 * sadness;
+    let raw: [Vec<f64>; 5] = [
+        (0..n_frames).map(|i| 0.8 * mouth_scale * open(frame_time(i))).collect(),
+        (0..n_frames).map(|i| 0.6 * mouth_scale * wide(frame_time(i))).collect(),
+        (0..n_frames).map(|i| 0.5 * tongue(frame_time(i))).collect(),
+        (0..n_frames)
+            .map(|i| 0.3 + 0.15 * (TAU * frame_time(i) / 3.0 + seed as f64).sin() - 0.25 * sadness)
+            .collect(),
+        vec![0.0; n_frames],
+    ];
+    let channels = CHANNELS
+        .iter()
+        .zip(raw)
+        .map(|(name, values)| {
+            let smoothed = gaussian_smooth(&values, 1.5);
+            // The animator's keys, and the curve they make (the truth an animator would publish).
+            let keys = Reduction { prominence: 0.02, tolerance: 0.01 }.reduce(&smoothed, start_frame as f64);
+            let samples = curve::sample(&keys, start_frame as f64, n_frames);
+            (name.to_string(), keys, samples)
+        })
+        .collect();
+    let mut emotion = BTreeMap::new();
+    if sadness > 0.0 {
+        emotion.insert("sad".to_string(), sadness);
+    }
+    Shot { audio, fps, start_frame, emotion, channels }
+}
+
+/// Gaussian smoothing with sigma in frames (edges renormalised).
+pub fn gaussian_smooth(values: &[f64], sigma: f64) -> Vec<f64> {
+    if sigma <= 0.0 || values.is_empty() {
+        return values.to_vec();
+    }
+    let radius = (3.0 * sigma).ceil() as isize;
+    let weights: Vec<f64> = (-radius..=radius).map(|k| (-(k * k) as f64 / (2.0 * sigma * sigma)).exp()).collect();
+    let n = values.len() as isize;
+    (0..n)
+        .map(|i| {
+            let (mut sum, mut norm) = (0.0, 0.0);
+            for (w, k) in weights.iter().zip(-radius..=radius) {
+                let j = i + k;
+                if (0..n).contains(&j) {
+                    sum += w * values[j as usize];
+                    norm += w;
+                }
+            }
+            sum / norm
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shots_are_deterministic_and_animated() {
+        let a = shot(7, 4.0, 24.0, 1001, 0.0);
+        let b = shot(7, 4.0, 24.0, 1001, 0.0);
+        assert_eq!(a.audio, b.audio);
+        assert_eq!(a.channels.len(), CHANNELS.len());
+        let jaw = &a.channels[0].2;
+        assert_eq!(jaw.len(), 96);
+        assert!(jaw.iter().cloned().fold(0.0, f64::max) > 0.2, "the jaw opens");
+        assert!(a.channels[4].2.iter().all(|&v| v == 0.0), "the head never moves");
+        assert_ne!(shot(8, 4.0, 24.0, 1001, 0.0).audio, a.audio);
+    }
+
+    #[test]
+    fn sadness_lowers_the_brows() {
+        let mean = |s: &Shot| s.channels[3].2.iter().sum::<f64>() / s.channels[3].2.len() as f64;
+        assert!(mean(&shot(1, 4.0, 24.0, 0, 1.0)) < mean(&shot(1, 4.0, 24.0, 0, 0.0)) - 0.2);
+    }
+
+    #[test]
+    fn smoothing_keeps_a_constant_and_spreads_a_spike() {
+        assert!(gaussian_smooth(&[2.0; 9], 2.0).iter().all(|v| (v - 2.0).abs() < 1e-12));
+        let spike = gaussian_smooth(&[0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0], 1.0);
+        assert!(spike[3] < 1.0 && spike[2] > 0.0 && (spike[2] - spike[4]).abs() < 1e-12);
+    }
+}
