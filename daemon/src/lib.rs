@@ -1,3 +1,5 @@
 //! The `audio2rig` binary's logic: command line, config, watcher, scheduler, local API.
 
 pub mod cli;
+pub mod import;
+pub mod layout;

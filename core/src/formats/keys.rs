@@ -1,0 +1,121 @@
+//! `<name>.keys.json` (format `audio2rig-keys`, version 1): the keys inference produced for one
+//! dropped WAV. Only the channels the model animates appear.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use super::settings::Settings;
+use super::{check_channel_name, check_fps, check_keys, check_range, check_unique_names, json};
+use crate::curve::Key;
+use crate::{Error, Result};
+
+pub const FORMAT: &str = "audio2rig-keys";
+pub const VERSION: u64 = 1;
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct KeyFile {
+    pub fps: f64,
+    pub start_frame: i64,
+    pub end_frame: i64,
+    pub character: String,
+    /// The model version that made the keys.
+    pub model: ModelRef,
+    /// The WAV the keys were made from.
+    pub audio: AudioRef,
+    /// The settings in effect (the sidecar's, without its envelope).
+    #[serde(default)]
+    pub settings: Settings,
+    pub channels: Vec<KeyChannel>,
+}
+
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ModelRef {
+    pub id: String,
+    pub version: u32,
+}
+
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct AudioRef {
+    /// sha256 of the WAV file, lower-case hex.
+    pub sha256: String,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct KeyChannel {
+    /// `node.attribute`, without namespace.
+    pub name: String,
+    /// The face part (character config) whose networks animated it.
+    pub part: String,
+    /// At least one key, in frame order.
+    pub keys: Vec<Key>,
+}
+
+impl KeyFile {
+    pub fn validate(&self) -> Result<()> {
+        self.check().map_err(Error::Invalid)
+    }
+
+    pub(crate) fn check(&self) -> std::result::Result<(), String> {
+        check_fps(self.fps)?;
+        check_range(self.start_frame, self.end_frame)?;
+        if self.character.trim().is_empty() {
+            return Err("character is empty".into());
+        }
+        if self.model.id.trim().is_empty() {
+            return Err("model.id is empty".into());
+        }
+        let hash = &self.audio.sha256;
+        if hash.len() != 64
+            || !hash
+                .bytes()
+                .all(|b| b.is_ascii_digit() || (b'a'..=b'f').contains(&b))
+        {
+            return Err(format!(
+                "audio.sha256 is not a sha256 in lower-case hex: {hash:?}"
+            ));
+        }
+        self.settings
+            .check()
+            .map_err(|e| format!("settings: {e}"))?;
+        for channel in &self.channels {
+            check_channel_name(&channel.name)?;
+            let owner = format!("channel {:?}", channel.name);
+            if channel.part.trim().is_empty() {
+                return Err(format!("{owner} has an empty part"));
+            }
+            if channel.keys.is_empty() {
+                return Err(format!("{owner} has no keys"));
+            }
+            check_keys(&channel.keys, &owner)?;
+        }
+        check_unique_names(self.channels.iter().map(|c| c.name.as_str()))
+    }
+}
+
+pub fn read(path: &Path) -> Result<KeyFile> {
+    from_slice(&super::read_bytes(path)?, path)
+}
+
+pub fn from_str(text: &str, name: impl AsRef<Path>) -> Result<KeyFile> {
+    from_slice(text.as_bytes(), name)
+}
+
+pub fn from_slice(bytes: &[u8], name: impl AsRef<Path>) -> Result<KeyFile> {
+    let name = name.as_ref();
+    let keys: KeyFile = json::parse(bytes, name, FORMAT, VERSION)?;
+    keys.check().map_err(|reason| Error::format(name, reason))?;
+    Ok(keys)
+}
+
+pub fn to_vec(keys: &KeyFile) -> Result<Vec<u8>> {
+    keys.check()
+        .map_err(|reason| Error::Invalid(format!("invalid {FORMAT}: {reason}")))?;
+    json::to_vec(keys, FORMAT, VERSION, true)
+}
+
+pub fn write(path: &Path, keys: &KeyFile) -> Result<()> {
+    keys.check()
+        .map_err(|reason| Error::format(path, format!("refusing to write: {reason}")))?;
+    super::write_atomic(path, &json::to_vec(keys, FORMAT, VERSION, true)?)
+}

@@ -1,0 +1,831 @@
+//! Maya `.anim` files, laid out as Maya's animImportExport plug-in writes them:
+//!
+//! ```text
+//! animVersion 1.1;
+//! mayaVersion 2024;
+//! timeUnit ntsc;
+//! linearUnit cm;
+//! angularUnit deg;
+//! startTime 0;
+//! endTime 100;
+//! anim mouth_funnel_dl mouth_funnel_dl FgBlendShape 0 0 0;
+//! animData {
+//!   input time;
+//!   output unitless;
+//!   weighted 0;
+//!   preInfinity constant;
+//!   postInfinity constant;
+//!   keys {
+//!     12 0.31 fixed fixed 1 0 0 30.9637565 1 30.9637565 1;
+//!   }
+//! }
+//! ```
+//!
+//! A key line is `time value inType outType tanLocked weightLocked breakdown`, followed by
+//! `angle weight` for a `fixed` in tangent and again for a `fixed` out tangent. We write every
+//! tangent `fixed`: our slopes are value units per frame and Maya's angle is measured with time in
+//! seconds, so `angle = atan(slope * fps)` (in the file's angular unit) and back
+//! `slope = tan(angle) / fps`. Curves are unweighted (`weighted 0`), where Maya ignores the weight;
+//! like Maya's own export we write 1 there. Values pass through unconverted in the file's
+//! linearUnit/angularUnit (we write cm and deg).
+//!
+//! Reading accepts the other tangent types too and turns them into slopes (an approximation of
+//! Maya's own tangent rules, noted per type in [`slopes_for`]).
+
+use std::fmt::Write as _;
+use std::path::Path;
+
+use super::anim::{Anim, AnimChannel};
+use super::keys::KeyFile;
+use super::{check_channel_name, check_finite, check_fps, check_keys, check_unique_names};
+use crate::curve::Key;
+use crate::{Error, Result};
+
+/// What a curve's values are, from the attribute (`output` in the file).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Output {
+    /// Distances in the file's linearUnit (`translateX`).
+    Linear,
+    /// Angles in the file's angularUnit (`rotateX`).
+    Angular,
+    /// Plain numbers (blendshape weights, custom attributes).
+    Unitless,
+    Time,
+}
+
+impl Output {
+    fn word(self) -> &'static str {
+        match self {
+            Output::Linear => "linear",
+            Output::Angular => "angular",
+            Output::Unitless => "unitless",
+            Output::Time => "time",
+        }
+    }
+
+    /// Maya's type for a transform attribute; anything else is taken as unitless.
+    fn for_attribute(leaf: &str) -> Self {
+        let l = leaf.to_ascii_lowercase();
+        if l.starts_with("translate") || matches!(l.as_str(), "tx" | "ty" | "tz") {
+            Output::Linear
+        } else if l.starts_with("rotate") || matches!(l.as_str(), "rx" | "ry" | "rz") {
+            Output::Angular
+        } else {
+            Output::Unitless
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct MayaAnim {
+    pub fps: f64,
+    /// `timeUnit` as written (`ntsc`, `film`, `120fps`, ...).
+    pub time_unit: String,
+    pub linear_unit: String,
+    pub angular_unit: String,
+    pub maya_version: String,
+    pub start_time: Option<f64>,
+    pub end_time: Option<f64>,
+    pub curves: Vec<MayaCurve>,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct MayaCurve {
+    pub node: String,
+    /// The full attribute name (`translate.translateY`, `mouth_funnel_dl`).
+    pub attribute: String,
+    /// The leaf attribute name (`translateY`).
+    pub leaf: String,
+    pub output: Output,
+    pub weighted: bool,
+    pub keys: Vec<Key>,
+}
+
+impl MayaCurve {
+    /// Our `node.attribute` name for the curve.
+    pub fn channel_name(&self) -> String {
+        format!("{}.{}", self.node, self.leaf)
+    }
+
+    /// A curve for one of our channels (`jaw_ctrl.translateY`).
+    pub fn for_channel(name: &str, keys: Vec<Key>) -> Result<Self> {
+        check_channel_name(name).map_err(Error::Invalid)?;
+        let (node, attr) = name.split_once('.').unwrap_or((name, name));
+        let leaf = attr.rsplit('.').next().unwrap_or(attr).to_string();
+        let attribute = if attr.contains('.') {
+            attr.to_string()
+        } else {
+            full_attribute(&leaf)
+        };
+        Ok(MayaCurve {
+            node: node.into(),
+            output: Output::for_attribute(&leaf),
+            attribute,
+            leaf,
+            weighted: false,
+            keys,
+        })
+    }
+}
+
+/// `translateY` lives under the compound `translate`; animImportExport writes both names.
+fn full_attribute(leaf: &str) -> String {
+    for parent in ["translate", "rotate", "scale"] {
+        if let Some(axis) = leaf.strip_prefix(parent)
+            && matches!(axis, "X" | "Y" | "Z")
+        {
+            return format!("{parent}.{leaf}");
+        }
+    }
+    leaf.to_string()
+}
+
+/// Maya's named time units and their rates.
+const TIME_UNITS: [(&str, f64); 7] = [
+    ("game", 15.0),
+    ("film", 24.0),
+    ("pal", 25.0),
+    ("ntsc", 30.0),
+    ("show", 48.0),
+    ("palf", 50.0),
+    ("ntscf", 60.0),
+];
+
+/// The `timeUnit` for a frame rate: a named unit where Maya has one, else `<fps>fps` (which Maya
+/// has for whole rates and the NTSC-style 23.976, 29.97, 47.952, 59.94).
+pub fn time_unit_for(fps: f64) -> Result<String> {
+    if let Some((name, _)) = TIME_UNITS.iter().find(|(_, r)| (r - fps).abs() < 1e-9) {
+        return Ok(name.to_string());
+    }
+    let fractional = [23.976, 29.97, 47.952, 59.94];
+    if fps.is_finite()
+        && fps > 0.0
+        && (fps.fract() == 0.0 || fractional.iter().any(|r| (r - fps).abs() < 1e-9))
+    {
+        return Ok(format!("{fps}fps"));
+    }
+    Err(Error::Invalid(format!(
+        "Maya has no time unit for {fps} fps"
+    )))
+}
+
+/// The frame rate of a `timeUnit`; wall-clock units (`sec`, `min`, ...) have none.
+pub fn fps_for(unit: &str) -> Option<f64> {
+    if let Some((_, r)) = TIME_UNITS.iter().find(|(n, _)| *n == unit) {
+        return Some(*r);
+    }
+    let number = unit
+        .strip_suffix("fps")
+        .or_else(|| unit.strip_suffix("df"))?;
+    number
+        .parse::<f64>()
+        .ok()
+        .filter(|r| r.is_finite() && *r > 0.0)
+}
+
+/// Degrees per unit of a Maya angular unit.
+fn degrees_per(unit: &str) -> Option<f64> {
+    match unit {
+        "deg" | "degree" => Some(1.0),
+        "rad" | "radian" => Some(180.0 / std::f64::consts::PI),
+        "min" | "minute" => Some(1.0 / 60.0),
+        "sec" | "second" => Some(1.0 / 3600.0),
+        _ => None,
+    }
+}
+
+/// Options of the writer.
+#[derive(Debug, Clone, PartialEq)]
+pub struct WriteOptions {
+    /// The `mayaVersion` line; Maya reads files from other versions.
+    pub maya_version: String,
+}
+
+impl Default for WriteOptions {
+    fn default() -> Self {
+        WriteOptions {
+            maya_version: "2024".into(),
+        }
+    }
+}
+
+impl MayaAnim {
+    /// The curves of a key file, in its channel order.
+    pub fn from_key_file(keys: &KeyFile, opts: &WriteOptions) -> Result<Self> {
+        let curves = keys
+            .channels
+            .iter()
+            .map(|c| MayaCurve::for_channel(&c.name, c.keys.clone()))
+            .collect::<Result<Vec<_>>>()?;
+        Self::new(keys.fps, keys.start_frame, keys.end_frame, curves, opts)
+    }
+
+    /// The curves of an anim: each channel's keys, or for a channel with samples only a key on
+    /// every frame (slopes from central differences), which Maya can edit and simplify.
+    pub fn from_anim(anim: &Anim, opts: &WriteOptions) -> Result<Self> {
+        let curves = anim
+            .channels
+            .iter()
+            .map(|c| {
+                let keys = if c.keys.is_empty() {
+                    keys_from_samples(&c.samples, anim.start_frame)
+                } else {
+                    c.keys.clone()
+                };
+                MayaCurve::for_channel(&c.name, keys)
+            })
+            .collect::<Result<Vec<_>>>()?;
+        Self::new(anim.fps, anim.start_frame, anim.end_frame, curves, opts)
+    }
+
+    fn new(
+        fps: f64,
+        start: i64,
+        end: i64,
+        curves: Vec<MayaCurve>,
+        opts: &WriteOptions,
+    ) -> Result<Self> {
+        Ok(MayaAnim {
+            fps,
+            time_unit: time_unit_for(fps)?,
+            linear_unit: "cm".into(),
+            angular_unit: "deg".into(),
+            maya_version: opts.maya_version.clone(),
+            start_time: Some(start as f64),
+            end_time: Some(end as f64),
+            curves,
+        })
+    }
+
+    /// As an anim: one keyed channel per curve, frames from startTime/endTime (else the keys').
+    pub fn to_anim(&self, name: impl AsRef<Path>) -> Result<Anim> {
+        let name = name.as_ref();
+        let fail = |reason: String| Error::format(name, reason);
+        let frames = self
+            .curves
+            .iter()
+            .flat_map(|c| c.keys.iter().map(|k| k.frame));
+        let (lo, hi) = frames.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), f| {
+            (lo.min(f), hi.max(f))
+        });
+        let start = self.start_time.unwrap_or(lo);
+        let end = self.end_time.unwrap_or(hi);
+        if !(start.is_finite() && end.is_finite()) {
+            return Err(fail(
+                "no keys and no startTime/endTime: the file animates nothing".into(),
+            ));
+        }
+        let anim = Anim {
+            fps: self.fps,
+            start_frame: start.floor() as i64,
+            end_frame: end.ceil() as i64,
+            channels: self
+                .curves
+                .iter()
+                .map(|c| AnimChannel {
+                    name: c.channel_name(),
+                    keys: c.keys.clone(),
+                    samples: Vec::new(),
+                })
+                .collect(),
+        };
+        anim.check().map_err(fail)?;
+        Ok(anim)
+    }
+
+    fn check(&self) -> std::result::Result<(), String> {
+        check_fps(self.fps)?;
+        for curve in &self.curves {
+            let name = curve.channel_name();
+            check_channel_name(&name)?;
+            if curve.keys.is_empty() {
+                return Err(format!("curve {name:?} has no keys"));
+            }
+            check_keys(&curve.keys, &format!("curve {name:?}"))?;
+        }
+        for (what, t) in [("startTime", self.start_time), ("endTime", self.end_time)] {
+            if let Some(t) = t {
+                check_finite(t, || what.into())?;
+            }
+        }
+        let names: Vec<String> = self.curves.iter().map(MayaCurve::channel_name).collect();
+        check_unique_names(names.iter().map(String::as_str))
+    }
+}
+
+/// A key per sample with Catmull-Rom slopes (one-sided at the ends).
+fn keys_from_samples(samples: &[f64], start_frame: i64) -> Vec<Key> {
+    let n = samples.len();
+    (0..n)
+        .map(|i| {
+            let slope = match (i.checked_sub(1), (i + 1 < n).then_some(i + 1)) {
+                (Some(a), Some(b)) => (samples[b] - samples[a]) / 2.0,
+                (None, Some(b)) => samples[b] - samples[i],
+                (Some(a), None) => samples[i] - samples[a],
+                (None, None) => 0.0,
+            };
+            Key::smooth(start_frame as f64 + i as f64, samples[i], slope)
+        })
+        .collect()
+}
+
+/// The file's text.
+pub fn to_string(anim: &MayaAnim) -> Result<String> {
+    anim.check()
+        .map_err(|reason| Error::Invalid(format!("invalid .anim: {reason}")))?;
+    let deg_per_unit = degrees_per(&anim.angular_unit)
+        .ok_or_else(|| Error::Invalid(format!("unknown angular unit {:?}", anim.angular_unit)))?;
+    let mut out = String::new();
+    // Writing to a String cannot fail.
+    let _ = writeln!(out, "animVersion 1.1;");
+    let _ = writeln!(out, "mayaVersion {};", anim.maya_version);
+    let _ = writeln!(out, "timeUnit {};", anim.time_unit);
+    let _ = writeln!(out, "linearUnit {};", anim.linear_unit);
+    let _ = writeln!(out, "angularUnit {};", anim.angular_unit);
+    if let Some(t) = anim.start_time {
+        let _ = writeln!(out, "startTime {t};");
+    }
+    if let Some(t) = anim.end_time {
+        let _ = writeln!(out, "endTime {t};");
+    }
+    // animImportExport addresses a curve by (row = node index, child count, attribute index).
+    let mut nodes: Vec<&str> = Vec::new();
+    let mut attr_index = Vec::new();
+    for curve in &anim.curves {
+        let row = match nodes.iter().position(|n| *n == curve.node) {
+            Some(r) => r,
+            None => {
+                nodes.push(&curve.node);
+                attr_index.push(0usize);
+                nodes.len() - 1
+            }
+        };
+        let index = attr_index[row];
+        attr_index[row] += 1;
+        let _ = writeln!(
+            out,
+            "anim {} {} {} {row} 0 {index};",
+            curve.attribute, curve.leaf, curve.node
+        );
+        let _ = writeln!(out, "animData {{");
+        let _ = writeln!(out, "  input time;");
+        let _ = writeln!(out, "  output {};", curve.output.word());
+        let _ = writeln!(out, "  weighted 0;");
+        let _ = writeln!(out, "  preInfinity constant;");
+        let _ = writeln!(out, "  postInfinity constant;");
+        let _ = writeln!(out, "  keys {{");
+        for k in &curve.keys {
+            let angle = |slope: f64| (slope * anim.fps).atan().to_degrees() / deg_per_unit;
+            let locked = u8::from(k.in_slope == k.out_slope);
+            let _ = writeln!(
+                out,
+                "    {} {} fixed fixed {locked} 0 0 {} 1 {} 1;",
+                k.frame,
+                k.value,
+                angle(k.in_slope),
+                angle(k.out_slope)
+            );
+        }
+        let _ = writeln!(out, "  }}");
+        let _ = writeln!(out, "}}");
+    }
+    Ok(out)
+}
+
+pub fn write(path: &Path, anim: &MayaAnim) -> Result<()> {
+    let text =
+        to_string(anim).map_err(|e| Error::format(path, format!("refusing to write: {e}")))?;
+    super::write_atomic(path, text.as_bytes())
+}
+
+/// The `.anim` export of a key file, beside its `.keys.json`.
+pub fn write_keys(path: &Path, keys: &KeyFile) -> Result<()> {
+    let anim = MayaAnim::from_key_file(keys, &WriteOptions::default())
+        .map_err(|e| Error::format(path, format!("refusing to write: {e}")))?;
+    write(path, &anim)
+}
+
+pub fn read(path: &Path) -> Result<MayaAnim> {
+    let bytes = super::read_bytes(path)?;
+    let text = std::str::from_utf8(&bytes)
+        .map_err(|e| Error::format(path, format!("not UTF-8 text: {e}")))?;
+    from_str(text, path)
+}
+
+struct Token<'a> {
+    text: &'a str,
+    line: usize,
+}
+
+/// Words, with `;`, `{` and `}` as tokens of their own; `//` and `#` start comments.
+fn tokenize(text: &str) -> Vec<Token<'_>> {
+    let mut tokens = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        let line_no = i + 1;
+        let code = match (line.find("//"), line.find('#')) {
+            (Some(a), Some(b)) => &line[..a.min(b)],
+            (Some(a), None) | (None, Some(a)) => &line[..a],
+            (None, None) => line,
+        };
+        let mut start = None;
+        for (pos, c) in code.char_indices() {
+            let special = matches!(c, ';' | '{' | '}');
+            if c.is_whitespace() || special {
+                if let Some(s) = start.take() {
+                    tokens.push(Token {
+                        text: &code[s..pos],
+                        line: line_no,
+                    });
+                }
+                if special {
+                    tokens.push(Token {
+                        text: &code[pos..pos + 1],
+                        line: line_no,
+                    });
+                }
+            } else if start.is_none() {
+                start = Some(pos);
+            }
+        }
+        if let Some(s) = start {
+            tokens.push(Token {
+                text: &code[s..],
+                line: line_no,
+            });
+        }
+    }
+    tokens
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Tangent {
+    Fixed,
+    Linear,
+    Flat,
+    Step,
+    Spline,
+    Clamped,
+    Plateau,
+}
+
+impl Tangent {
+    fn parse(word: &str) -> Option<Self> {
+        Some(match word {
+            "fixed" => Tangent::Fixed,
+            "linear" => Tangent::Linear,
+            "flat" => Tangent::Flat,
+            "step" | "stepnext" => Tangent::Step,
+            "spline" | "smooth" | "global" | "slow" | "fast" => Tangent::Spline,
+            "clamped" => Tangent::Clamped,
+            "auto" | "plateau" => Tangent::Plateau,
+            _ => return None,
+        })
+    }
+}
+
+struct RawKey {
+    frame: f64,
+    value: f64,
+    tangent_in: (Tangent, Option<f64>),
+    tangent_out: (Tangent, Option<f64>),
+}
+
+pub fn from_str(text: &str, name: impl AsRef<Path>) -> Result<MayaAnim> {
+    let name = name.as_ref();
+    let fail = |line: usize, reason: String| Error::format(name, format!("line {line}: {reason}"));
+    let tokens = tokenize(text);
+    let mut pos = 0;
+    // One statement: the tokens up to `;` (exclusive), or up to `{` for a block opener.
+    let statement = |pos: &mut usize| -> std::result::Result<(Vec<&str>, usize, &str), Error> {
+        let line = tokens.get(*pos).map_or(0, |t| t.line);
+        let mut words = Vec::new();
+        while let Some(t) = tokens.get(*pos) {
+            *pos += 1;
+            if t.text == ";" || t.text == "{" || t.text == "}" {
+                return Ok((words, line, t.text));
+            }
+            words.push(t.text);
+        }
+        Err(fail(
+            line,
+            "the file ends inside a statement (missing ';' or '}')".into(),
+        ))
+    };
+    let number = |word: &str, line: usize, what: &str| -> Result<f64> {
+        let v: f64 = word
+            .parse()
+            .map_err(|_| fail(line, format!("{what} {word:?} is not a number")))?;
+        check_finite(v, || what.to_string()).map_err(|e| fail(line, e))?;
+        Ok(v)
+    };
+
+    let mut anim_version: Option<f64> = None;
+    let mut maya_version = String::new();
+    let mut time_unit: Option<String> = None;
+    let mut linear_unit = "cm".to_string();
+    let mut angular_unit = "deg".to_string();
+    let (mut start_time, mut end_time) = (None, None);
+    let mut curves: Vec<MayaCurve> = Vec::new();
+    let mut pending: Option<(String, String, String)> = None;
+    let mut warned_infinity = false;
+
+    while pos < tokens.len() {
+        let (words, line, end) = statement(&mut pos)?;
+        let Some((&keyword, args)) = words.split_first() else {
+            if end == ";" {
+                continue;
+            }
+            return Err(fail(line, format!("unexpected '{end}'")));
+        };
+        match (keyword, end) {
+            ("animVersion", ";") => {
+                let v = args
+                    .first()
+                    .ok_or_else(|| fail(line, "animVersion has no value".into()))?;
+                anim_version = Some(number(v, line, "animVersion")?);
+            }
+            ("atomVersion", _) => {
+                return Err(fail(
+                    line,
+                    "this is an .atom file, not .anim (export with animExport)".into(),
+                ));
+            }
+            ("mayaVersion", ";") => maya_version = args.join(" "),
+            ("timeUnit", ";") => time_unit = args.first().map(|s| s.to_string()),
+            ("linearUnit", ";") => {
+                linear_unit = args.first().map_or(linear_unit, |s| s.to_string())
+            }
+            ("angularUnit", ";") => {
+                angular_unit = args.first().map_or(angular_unit, |s| s.to_string())
+            }
+            ("startTime", ";") => {
+                start_time = args
+                    .first()
+                    .map(|v| number(v, line, "startTime"))
+                    .transpose()?
+            }
+            ("endTime", ";") => {
+                end_time = args
+                    .first()
+                    .map(|v| number(v, line, "endTime"))
+                    .transpose()?
+            }
+            ("anim", ";") => {
+                pending = match args {
+                    [full, leaf, node, _row, _child, _attr] => {
+                        Some((full.to_string(), leaf.to_string(), node.to_string()))
+                    }
+                    [leaf, node, _row, _child, _attr] => {
+                        Some((leaf.to_string(), leaf.to_string(), node.to_string()))
+                    }
+                    // A place holder for a node without curves.
+                    [_row, _child, _attr] => None,
+                    _ => return Err(fail(line, format!("bad anim line: {}", words.join(" ")))),
+                };
+            }
+            ("animData", "{") => {
+                let Some((attribute, leaf, node)) = pending.take() else {
+                    return Err(fail(
+                        line,
+                        "animData without an anim line naming its attribute".into(),
+                    ));
+                };
+                let version = anim_version
+                    .ok_or_else(|| fail(line, "no animVersion line before the curves".into()))?;
+                let fps = match &time_unit {
+                    None => return Err(fail(line, "no timeUnit line before the curves".into())),
+                    Some(u) => fps_for(u).ok_or_else(|| {
+                        fail(line, format!("timeUnit {u:?} is not a frame rate; export with a frame-based time unit"))
+                    })?,
+                };
+                let mut output = Output::for_attribute(&leaf);
+                let mut weighted = false;
+                let mut tangent_unit = angular_unit.clone();
+                let mut raw = Vec::new();
+                loop {
+                    let (words, line, end) = statement(&mut pos)?;
+                    match (words.as_slice(), end) {
+                        ([], "}") => break,
+                        (["input", kind], ";") if *kind != "time" => {
+                            return Err(fail(
+                                line,
+                                format!("input {kind}: driven keys are not supported"),
+                            ));
+                        }
+                        (["output", kind], ";") => {
+                            output = match *kind {
+                                "linear" => Output::Linear,
+                                "angular" => Output::Angular,
+                                "unitless" => Output::Unitless,
+                                "time" => Output::Time,
+                                other => {
+                                    return Err(fail(
+                                        line,
+                                        format!("unknown output type {other:?}"),
+                                    ));
+                                }
+                            }
+                        }
+                        (["weighted", w], ";") => weighted = *w == "1",
+                        (["tangentAngleUnit", u], ";") => tangent_unit = u.to_string(),
+                        ([kind @ ("preInfinity" | "postInfinity"), value], ";") => {
+                            if *value != "constant" && !warned_infinity {
+                                warned_infinity = true;
+                                tracing::warn!(file = %name.display(), line, "{kind} {value} read as constant");
+                            }
+                        }
+                        (["keys"], "{") => loop {
+                            let (words, line, end) = statement(&mut pos)?;
+                            if words.is_empty() && end == "}" {
+                                break;
+                            }
+                            if end != ";" {
+                                return Err(fail(line, format!("unexpected '{end}' in keys")));
+                            }
+                            raw.push(parse_key(&words, version).map_err(|e| fail(line, e))?);
+                        },
+                        (_, ";") => {
+                            tracing::debug!(file = %name.display(), line, "ignored animData line: {}", words.join(" "));
+                        }
+                        (_, other) => {
+                            return Err(fail(line, format!("unexpected '{other}' in animData")));
+                        }
+                    }
+                }
+                let deg_per_unit = degrees_per(&tangent_unit).ok_or_else(|| {
+                    fail(line, format!("unknown tangent angle unit {tangent_unit:?}"))
+                })?;
+                if weighted
+                    && raw
+                        .iter()
+                        .any(|k| k.tangent_in.1.is_some() || k.tangent_out.1.is_some())
+                {
+                    tracing::warn!(file = %name.display(), attribute = %attribute,
+                        "weighted tangents read as unweighted: the curve shape between keys changes");
+                }
+                let keys = slopes_for(&raw, fps, deg_per_unit);
+                let curve = MayaCurve {
+                    node,
+                    attribute,
+                    leaf,
+                    output,
+                    weighted,
+                    keys,
+                };
+                let channel = curve.channel_name();
+                check_keys(&curve.keys, &format!("curve {channel:?}"))
+                    .map_err(|e| fail(line, e))?;
+                if curves.iter().any(|c| c.channel_name() == channel) {
+                    return Err(fail(
+                        line,
+                        format!("curve {channel:?} appears twice (duplicate channel name)"),
+                    ));
+                }
+                curves.push(curve);
+            }
+            (_, ";") => {
+                tracing::debug!(file = %name.display(), line, "ignored line: {}", words.join(" "))
+            }
+            (_, other) => return Err(fail(line, format!("unexpected '{other}' after {keyword}"))),
+        }
+    }
+    let anim_version = anim_version
+        .ok_or_else(|| Error::format(name, "not a Maya .anim file: no animVersion line"))?;
+    if anim_version >= 2.0 {
+        return Err(Error::format(
+            name,
+            format!("animVersion {anim_version} is newer than this reader (1.1)"),
+        ));
+    }
+    let time_unit = time_unit.ok_or_else(|| Error::format(name, "no timeUnit line"))?;
+    let fps = fps_for(&time_unit).ok_or_else(|| {
+        Error::format(
+            name,
+            format!(
+                "timeUnit {time_unit:?} is not a frame rate; export with a frame-based time unit"
+            ),
+        )
+    })?;
+    Ok(MayaAnim {
+        fps,
+        time_unit,
+        linear_unit,
+        angular_unit,
+        maya_version,
+        start_time,
+        end_time,
+        curves,
+    })
+}
+
+fn parse_key(words: &[&str], anim_version: f64) -> std::result::Result<RawKey, String> {
+    // animVersion 1.0 files have no breakdown flag.
+    let fixed_fields = if anim_version < 1.1 { 6 } else { 7 };
+    if words.len() < fixed_fields {
+        return Err(format!(
+            "a key has {} fields, expected at least {fixed_fields}: {}",
+            words.len(),
+            words.join(" ")
+        ));
+    }
+    let num = |i: usize, what: &str| -> std::result::Result<f64, String> {
+        let v: f64 = words[i]
+            .parse()
+            .map_err(|_| format!("key {what} {:?} is not a number", words[i]))?;
+        check_finite(v, || format!("key {what}"))?;
+        Ok(v)
+    };
+    let tangent = |i: usize| {
+        Tangent::parse(words[i]).ok_or_else(|| format!("unknown tangent type {:?}", words[i]))
+    };
+    let (tin, tout) = (tangent(2)?, tangent(3)?);
+    let expected = fixed_fields
+        + 2 * usize::from(tin == Tangent::Fixed)
+        + 2 * usize::from(tout == Tangent::Fixed);
+    if words.len() != expected {
+        return Err(format!(
+            "a key with {} {} tangents has {} fields, expected {expected}: {}",
+            words[2],
+            words[3],
+            words.len(),
+            words.join(" ")
+        ));
+    }
+    let mut next = fixed_fields;
+    let mut angle = |t: Tangent| -> std::result::Result<Option<f64>, String> {
+        if t != Tangent::Fixed {
+            return Ok(None);
+        }
+        let a = num(next, "tangent angle")?;
+        num(next + 1, "tangent weight")?;
+        next += 2;
+        Ok(Some(a))
+    };
+    let ain = angle(tin)?;
+    let aout = angle(tout)?;
+    Ok(RawKey {
+        frame: num(0, "time")?,
+        value: num(1, "value")?,
+        tangent_in: (tin, ain),
+        tangent_out: (tout, aout),
+    })
+}
+
+/// Slopes (value per frame) for each key from its tangent types:
+/// - `fixed`: `tan(angle) / fps`, exact;
+/// - `linear`: the secant to the neighbouring key on that side;
+/// - `flat`, `step`, `stepnext`: 0 (a step's hold is not representable as Hermite; it eases);
+/// - `spline` (and `global`, `slow`, `fast`): Catmull-Rom, the secant between the neighbours;
+/// - `clamped`, `auto`, `plateau`: as spline but 0 at a local extremum or a flat neighbour (no
+///   overshoot), which is close to Maya's rules.
+fn slopes_for(raw: &[RawKey], fps: f64, deg_per_unit: f64) -> Vec<Key> {
+    let n = raw.len();
+    let secant = |a: usize, b: usize| {
+        let dt = raw[b].frame - raw[a].frame;
+        if dt > 0.0 {
+            (raw[b].value - raw[a].value) / dt
+        } else {
+            0.0
+        }
+    };
+    let auto = |i: usize, clamp: bool| -> f64 {
+        let (prev, next) = (i.checked_sub(1), (i + 1 < n).then_some(i + 1));
+        match (prev, next) {
+            (Some(a), Some(b)) => {
+                let (s0, s1) = (secant(a, i), secant(i, b));
+                if clamp && (s0 * s1 <= 0.0) {
+                    0.0
+                } else {
+                    secant(a, b)
+                }
+            }
+            (None, Some(b)) if !clamp => secant(i, b),
+            (Some(a), None) if !clamp => secant(a, i),
+            _ => 0.0,
+        }
+    };
+    (0..n)
+        .map(|i| {
+            let slope = |(t, angle): (Tangent, Option<f64>), incoming: bool| match t {
+                Tangent::Fixed => (angle.unwrap_or(0.0) * deg_per_unit).to_radians().tan() / fps,
+                Tangent::Linear => match (incoming, i.checked_sub(1), (i + 1 < n).then_some(i + 1))
+                {
+                    (true, Some(a), _) => secant(a, i),
+                    (false, _, Some(b)) => secant(i, b),
+                    (true, None, Some(b)) => secant(i, b),
+                    (false, Some(a), None) => secant(a, i),
+                    _ => 0.0,
+                },
+                Tangent::Flat | Tangent::Step => 0.0,
+                Tangent::Spline => auto(i, false),
+                Tangent::Clamped | Tangent::Plateau => auto(i, true),
+            };
+            Key {
+                frame: raw[i].frame,
+                value: raw[i].value,
+                in_slope: slope(raw[i].tangent_in, true),
+                out_slope: slope(raw[i].tangent_out, false),
+            }
+        })
+        .collect()
+}

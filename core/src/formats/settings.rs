@@ -1,0 +1,287 @@
+//! The settings sidecar `<name>.json` (format `audio2rig-settings`, version 1) dropped beside a WAV,
+//! and the same settings echoed inside a key file. Every field is optional; absent means "the
+//! character's default". docs/formats.md documents each field.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use serde::{Deserialize, Deserializer, Serialize};
+
+use super::{check_finite, check_weights, json};
+use crate::{Error, Result};
+
+pub const FORMAT: &str = "audio2rig-settings";
+pub const VERSION: u64 = 1;
+
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Settings {
+    /// Animate for this character instead of the one the folder implies.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub character: Option<String>,
+    /// The emotion conditioning: constant weights or weights keyed over time.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub emotion: Option<EmotionSpec>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub filters: Option<Filters>,
+    /// Gaussian smoothing sigma in frames by part name (`{"mouth": 1.0}`), overriding the
+    /// character config's; 0 turns it off.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub smooth: BTreeMap<String, f64>,
+    /// Multiplies the number of keys KeyNet places (0.5 half as many, 2 twice); > 0.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub key_density: Option<f64>,
+    /// Stepped keys for 2D shows: every key holds its value (step tangents) for at least this many
+    /// frames before the next; >= 1.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stepped: Option<u32>,
+}
+
+/// Emotion weights, either for the whole take or keyed over time (linear between keys, held
+/// before the first and after the last).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(untagged)]
+pub enum EmotionSpec {
+    /// `{"happy": 0.7, "sad": 0.3}`
+    Constant(BTreeMap<String, f64>),
+    /// `[{"frame": 0, "weights": {"happy": 1.0}}, {"frame": 48, "weights": {"sad": 1.0}}]`
+    Keys(Vec<EmotionKey>),
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EmotionKey {
+    pub frame: f64,
+    pub weights: BTreeMap<String, f64>,
+}
+
+// By hand rather than `untagged`, whose error ("did not match any variant") says nothing useful.
+impl<'de> Deserialize<'de> for EmotionSpec {
+    fn deserialize<D: Deserializer<'de>>(deserializer: D) -> std::result::Result<Self, D::Error> {
+        use serde::de::Error as _;
+        let value = serde_json::Value::deserialize(deserializer)?;
+        match value {
+            serde_json::Value::Object(_) => serde_json::from_value(value)
+                .map(EmotionSpec::Constant)
+                .map_err(|e| D::Error::custom(format!("emotion weights: {e}"))),
+            serde_json::Value::Array(_) => serde_json::from_value(value)
+                .map(EmotionSpec::Keys)
+                .map_err(|e| D::Error::custom(format!("emotion keys: {e}"))),
+            other => Err(D::Error::custom(format!(
+                "emotion must be weights ({{\"happy\": 1.0}}) or keys ([{{\"frame\": 0, \"weights\": {{...}}}}]), got {other}"
+            ))),
+        }
+    }
+}
+
+impl EmotionSpec {
+    /// The weights at `frame`: linear between keys, held outside them. Names missing from one
+    /// side of a segment count as 0 there.
+    pub fn at(&self, frame: f64) -> BTreeMap<String, f64> {
+        let keys = match self {
+            EmotionSpec::Constant(w) => return w.clone(),
+            EmotionSpec::Keys(keys) => keys,
+        };
+        match keys.as_slice() {
+            [] => BTreeMap::new(),
+            [first, ..] if frame <= first.frame => first.weights.clone(),
+            [.., last] if frame >= last.frame => last.weights.clone(),
+            _ => {
+                let next = keys.partition_point(|k| k.frame <= frame);
+                let (a, b) = (&keys[next - 1], &keys[next]);
+                let t = (frame - a.frame) / (b.frame - a.frame);
+                let mut out = BTreeMap::new();
+                for name in a.weights.keys().chain(b.weights.keys()) {
+                    let wa = a.weights.get(name).copied().unwrap_or(0.0);
+                    let wb = b.weights.get(name).copied().unwrap_or(0.0);
+                    out.insert(name.clone(), wa + (wb - wa) * t);
+                }
+                out
+            }
+        }
+    }
+}
+
+/// Post-processing of the predicted curves, applied in this order: value, rate, tangent.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Filters {
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub value: Option<ValueFilter>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tangent: Option<TangentFilter>,
+    /// Animate on Ns: key frames snap to every `rate`-th frame from the start frame (2 = on 2s);
+    /// >= 1, 1 = on 1s.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rate: Option<u32>,
+}
+
+/// `v' = clamp(gain * v + offset, min, max)`, then `|v'| < threshold` becomes 0 (kills the
+/// flutter of a mouth that should rest).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ValueFilter {
+    #[serde(default = "one")]
+    pub gain: f64,
+    #[serde(default)]
+    pub offset: f64,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub min: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max: Option<f64>,
+    #[serde(default)]
+    pub threshold: f64,
+}
+
+fn one() -> f64 {
+    1.0
+}
+
+impl Default for ValueFilter {
+    fn default() -> Self {
+        ValueFilter {
+            gain: 1.0,
+            offset: 0.0,
+            min: None,
+            max: None,
+            threshold: 0.0,
+        }
+    }
+}
+
+impl ValueFilter {
+    pub fn apply(&self, v: f64) -> f64 {
+        let mut v = self.gain * v + self.offset;
+        if let Some(min) = self.min {
+            v = v.max(min);
+        }
+        if let Some(max) = self.max {
+            v = v.min(max);
+        }
+        if v.abs() < self.threshold { 0.0 } else { v }
+    }
+}
+
+/// Which slopes the keys get.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum TangentFilter {
+    /// KeyNet's predicted slopes.
+    #[default]
+    Model,
+    /// Fritsch-Carlson slopes from the key values (no overshoot), as the reduction rule makes.
+    Clamped,
+    /// Every slope 0: ease in and out of every key.
+    Flat,
+    /// Secants to the neighbouring keys.
+    Linear,
+}
+
+impl Settings {
+    pub fn validate(&self) -> Result<()> {
+        self.check().map_err(Error::Invalid)
+    }
+
+    pub(crate) fn check(&self) -> std::result::Result<(), String> {
+        if let Some(c) = &self.character
+            && c.trim().is_empty()
+        {
+            return Err("character is empty".into());
+        }
+        match &self.emotion {
+            None => {}
+            Some(EmotionSpec::Constant(w)) => check_weights(w, "emotion")?,
+            Some(EmotionSpec::Keys(keys)) => {
+                if keys.is_empty() {
+                    return Err("emotion: the list of keys is empty".into());
+                }
+                for (i, k) in keys.iter().enumerate() {
+                    check_finite(k.frame, || format!("emotion[{i}].frame"))?;
+                    check_weights(&k.weights, &format!("emotion[{i}]"))?;
+                }
+                for (i, pair) in keys.windows(2).enumerate() {
+                    if pair[1].frame <= pair[0].frame {
+                        return Err(format!(
+                            "emotion keys out of frame order or duplicate: emotion[{}] at frame {} follows \
+                             emotion[{i}] at frame {}",
+                            i + 1,
+                            pair[1].frame,
+                            pair[0].frame
+                        ));
+                    }
+                }
+            }
+        }
+        if let Some(filters) = &self.filters {
+            if let Some(v) = &filters.value {
+                check_finite(v.gain, || "filters.value.gain".into())?;
+                check_finite(v.offset, || "filters.value.offset".into())?;
+                check_finite(v.threshold, || "filters.value.threshold".into())?;
+                if v.threshold < 0.0 {
+                    return Err(format!(
+                        "filters.value.threshold is negative ({})",
+                        v.threshold
+                    ));
+                }
+                for (name, bound) in [("min", v.min), ("max", v.max)] {
+                    if let Some(b) = bound {
+                        check_finite(b, || format!("filters.value.{name}"))?;
+                    }
+                }
+                if let (Some(min), Some(max)) = (v.min, v.max)
+                    && min > max
+                {
+                    return Err(format!(
+                        "filters.value.min {min} is above filters.value.max {max}"
+                    ));
+                }
+            }
+            if filters.rate == Some(0) {
+                return Err("filters.rate must be 1 or more (frames per key step)".into());
+            }
+        }
+        for (part, &sigma) in &self.smooth {
+            check_finite(sigma, || format!("smooth[{part:?}]"))?;
+            if sigma < 0.0 {
+                return Err(format!("smooth[{part:?}] is negative ({sigma})"));
+            }
+        }
+        if let Some(d) = self.key_density {
+            check_finite(d, || "key_density".into())?;
+            if d <= 0.0 {
+                return Err(format!("key_density must be positive, got {d}"));
+            }
+        }
+        if self.stepped == Some(0) {
+            return Err("stepped must be 1 or more (the minimum hold in frames)".into());
+        }
+        Ok(())
+    }
+}
+
+pub fn read(path: &Path) -> Result<Settings> {
+    from_slice(&super::read_bytes(path)?, path)
+}
+
+pub fn from_str(text: &str, name: impl AsRef<Path>) -> Result<Settings> {
+    from_slice(text.as_bytes(), name)
+}
+
+pub fn from_slice(bytes: &[u8], name: impl AsRef<Path>) -> Result<Settings> {
+    let name = name.as_ref();
+    let settings: Settings = json::parse(bytes, name, FORMAT, VERSION)?;
+    settings
+        .check()
+        .map_err(|reason| Error::format(name, reason))?;
+    Ok(settings)
+}
+
+pub fn to_vec(settings: &Settings) -> Result<Vec<u8>> {
+    settings
+        .check()
+        .map_err(|reason| Error::Invalid(format!("invalid {FORMAT}: {reason}")))?;
+    json::to_vec(settings, FORMAT, VERSION, true)
+}
+
+pub fn write(path: &Path, settings: &Settings) -> Result<()> {
+    settings
+        .check()
+        .map_err(|reason| Error::format(path, format!("refusing to write: {reason}")))?;
+    super::write_atomic(path, &json::to_vec(settings, FORMAT, VERSION, true)?)
+}
