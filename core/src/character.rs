@@ -8,7 +8,8 @@ use serde::{Deserialize, Serialize};
 use crate::{Error, Result};
 
 /// The six emotions a character gets when its config names none.
-pub const DEFAULT_EMOTIONS: [&str; 6] = ["neutral", "happy", "sad", "angry", "fearful", "surprised"];
+pub const DEFAULT_EMOTIONS: [&str; 6] =
+    ["neutral", "happy", "sad", "angry", "fearful", "surprised"];
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -51,7 +52,12 @@ fn default_parts() -> Vec<Part> {
         smooth: 0.0,
     };
     vec![
-        part("mouth", &["*mouth*", "*jaw*", "*lip*", "*tooth*", "*teeth*", "*cheek*", "*chin*"]),
+        part(
+            "mouth",
+            &[
+                "*mouth*", "*jaw*", "*lip*", "*tooth*", "*teeth*", "*cheek*", "*chin*",
+            ],
+        ),
         part("tongue", &["*tongue*"]),
         part("upper", &["*brow*", "*eye*", "*nose*", "*lid*"]),
     ]
@@ -60,7 +66,12 @@ fn default_parts() -> Vec<Part> {
 impl Character {
     /// A character with the default emotions and parts.
     pub fn new(name: impl Into<String>, fps: f64) -> Self {
-        Character { name: name.into(), fps, emotions: default_emotions(), parts: default_parts() }
+        Character {
+            name: name.into(),
+            fps,
+            emotions: default_emotions(),
+            parts: default_parts(),
+        }
     }
 
     pub fn read(path: &Path) -> Result<Self> {
@@ -69,9 +80,11 @@ impl Character {
     }
 
     pub fn from_toml(text: &str, path: &Path) -> Result<Self> {
-        let character: Character =
-            toml::from_str(text).map_err(|e| Error::format(path, format!("bad character config: {e}")))?;
-        character.validate().map_err(|reason| Error::format(path, reason))?;
+        let character: Character = toml::from_str(text)
+            .map_err(|e| Error::format(path, format!("bad character config: {e}")))?;
+        character
+            .validate()
+            .map_err(|reason| Error::format(path, reason))?;
         Ok(character)
     }
 
@@ -102,7 +115,9 @@ impl Character {
 
     /// The part a channel belongs to: the first whose patterns match, if any.
     pub fn part_of(&self, channel: &str) -> Option<&Part> {
-        self.parts.iter().find(|p| p.patterns.iter().any(|pat| glob_match(pat, channel)))
+        self.parts
+            .iter()
+            .find(|p| p.patterns.iter().any(|pat| glob_match(pat, channel)))
     }
 }
 
@@ -148,9 +163,15 @@ mod tests {
     #[test]
     fn first_matching_part_wins() {
         let c = Character::new("shirley", 30.0);
-        assert_eq!(c.part_of("FgBlendShape.mouth_funnel_dl").unwrap().name, "mouth");
+        assert_eq!(
+            c.part_of("FgBlendShape.mouth_funnel_dl").unwrap().name,
+            "mouth"
+        );
         assert_eq!(c.part_of("FgBlendShape.tongue_d").unwrap().name, "tongue");
-        assert_eq!(c.part_of("FgBlendShape.brow_raise_l").unwrap().name, "upper");
+        assert_eq!(
+            c.part_of("FgBlendShape.brow_raise_l").unwrap().name,
+            "upper"
+        );
         assert!(c.part_of("head_ctrl.rotateY").is_none());
     }
 
@@ -168,10 +189,12 @@ mod tests {
         let c = Character::from_toml(text, Path::new("shirley.toml")).unwrap();
         assert_eq!(c.parts.len(), 1);
         assert_eq!(c.emotions, ["happy", "sad"]);
-        let bad = Character::from_toml("name = \"x\"\nfsp = 30\n", Path::new("x.toml")).unwrap_err();
+        let bad =
+            Character::from_toml("name = \"x\"\nfsp = 30\n", Path::new("x.toml")).unwrap_err();
         let msg = bad.to_string();
         assert!(msg.contains("x.toml") && msg.contains("fsp"), "{msg}");
-        let bad = Character::from_toml("name = \"x\"\nfps = -1\n", Path::new("x.toml")).unwrap_err();
+        let bad =
+            Character::from_toml("name = \"x\"\nfps = -1\n", Path::new("x.toml")).unwrap_err();
         assert!(bad.to_string().contains("fps"));
     }
 }

@@ -15,7 +15,12 @@ pub struct Key {
 impl Key {
     /// A key whose tangents are the same on both sides.
     pub fn smooth(frame: f64, value: f64, slope: f64) -> Self {
-        Key { frame, value, in_slope: slope, out_slope: slope }
+        Key {
+            frame,
+            value,
+            in_slope: slope,
+            out_slope: slope,
+        }
     }
 }
 
@@ -82,7 +87,10 @@ pub struct Reduction {
 
 impl Default for Reduction {
     fn default() -> Self {
-        Reduction { prominence: 0.02, tolerance: 0.02 }
+        Reduction {
+            prominence: 0.02,
+            tolerance: 0.02,
+        }
     }
 }
 
@@ -108,8 +116,8 @@ impl Reduction {
             for (pair, seg) in frames.windows(2).zip(keys.windows(2)) {
                 let (a, b) = (pair[0], pair[1]);
                 let mut worst = (self.tolerance, None);
-                for i in a + 1..b {
-                    let miss = (hermite(&seg[0], &seg[1], start_frame + i as f64) - samples[i]).abs();
+                for (i, &truth) in samples.iter().enumerate().take(b).skip(a + 1) {
+                    let miss = (hermite(&seg[0], &seg[1], start_frame + i as f64) - truth).abs();
                     if miss > worst.0 {
                         worst = (miss, Some(i));
                     }
@@ -158,7 +166,10 @@ fn limit_slope(derivative: f64, secants: &[f64]) -> f64 {
     if secants.iter().any(|&s| s == 0.0 || s.signum() != sign) {
         return 0.0;
     }
-    let smallest = secants.iter().map(|s| s.abs()).fold(f64::INFINITY, f64::min);
+    let smallest = secants
+        .iter()
+        .map(|s| s.abs())
+        .fold(f64::INFINITY, f64::min);
     (derivative * sign).clamp(0.0, 3.0 * smallest) * sign
 }
 
@@ -306,7 +317,12 @@ mod tests {
         // with out_slope.
         let keys = [
             Key::smooth(0.0, 0.0, 0.0),
-            Key { frame: 1.0, value: 0.0, in_slope: 2.0, out_slope: -2.0 },
+            Key {
+                frame: 1.0,
+                value: 0.0,
+                in_slope: 2.0,
+                out_slope: -2.0,
+            },
             Key::smooth(2.0, 0.0, 0.0),
         ];
         // Segment 1 at t = 0.5: h11 = -0.125, times h=1, times in_slope 2.
@@ -317,7 +333,11 @@ mod tests {
 
     #[test]
     fn sample_agrees_with_evaluate() {
-        let keys = [Key::smooth(2.0, 0.3, 0.1), Key::smooth(7.0, 0.9, -0.2), Key::smooth(11.0, 0.1, 0.0)];
+        let keys = [
+            Key::smooth(2.0, 0.3, 0.1),
+            Key::smooth(7.0, 0.9, -0.2),
+            Key::smooth(11.0, 0.1, 0.0),
+        ];
         let dense = sample(&keys, 0.0, 14);
         for (i, v) in dense.iter().enumerate() {
             assert!(close(*v, evaluate(&keys, i as f64)), "frame {i}");
@@ -342,11 +362,16 @@ mod tests {
         // A symmetric triangle 0 -> 1 -> 0 over 0..=20: extremum at 10, plus the ends; the ramps
         // between are straight, and a flat-tangent Hermite misses a line by up to ~0.15 (more than
         // 0.02), so refinement adds keys inside each ramp.
-        let y: Vec<f64> = (0..=20).map(|i| 1.0 - (i as f64 - 10.0).abs() / 10.0).collect();
+        let y: Vec<f64> = (0..=20)
+            .map(|i| 1.0 - (i as f64 - 10.0).abs() / 10.0)
+            .collect();
         let keys = Reduction::default().reduce(&y, 100.0);
         assert_eq!(keys.first().unwrap().frame, 100.0);
         assert_eq!(keys.last().unwrap().frame, 120.0);
-        assert!(keys.iter().any(|k| k.frame == 110.0 && k.value == 1.0 && k.out_slope == 0.0));
+        assert!(
+            keys.iter()
+                .any(|k| k.frame == 110.0 && k.value == 1.0 && k.out_slope == 0.0)
+        );
         assert!(keys.len() > 3);
         let rebuilt = sample(&keys, 100.0, y.len());
         for (r, t) in rebuilt.iter().zip(&y) {
@@ -369,7 +394,10 @@ mod tests {
         let keys = Reduction::default().reduce(&[0.4; 50], 0.0);
         assert_eq!(keys.len(), 2);
         assert!(keys.iter().all(|k| k.value == 0.4 && k.in_slope == 0.0));
-        assert_eq!(Reduction::default().reduce(&[0.7], 5.0), vec![Key::smooth(5.0, 0.7, 0.0)]);
+        assert_eq!(
+            Reduction::default().reduce(&[0.7], 5.0),
+            vec![Key::smooth(5.0, 0.7, 0.0)]
+        );
         assert!(Reduction::default().reduce(&[], 0.0).is_empty());
     }
 
@@ -397,6 +425,9 @@ mod tests {
         // Alternating 0/1 at 60 fps averages to ~0.5 at 30 fps instead of aliasing to all 0s.
         let buzz: Vec<f64> = (0..61).map(|i| (i % 2) as f64).collect();
         let down = resample_dense(&buzz, 60.0, 30.0);
-        assert!(down[5..25].iter().all(|v| (v - 0.5).abs() < 0.2), "{down:?}");
+        assert!(
+            down[5..25].iter().all(|v| (v - 0.5).abs() < 0.2),
+            "{down:?}"
+        );
     }
 }

@@ -65,7 +65,9 @@ mod tests {
         let x = tch::Tensor::randn([256, 4], (tch::Kind::Float, device));
         let w = tch::Tensor::from_slice(&[0.5f32, -1.0, 2.0, 0.25]).view([4, 1]);
         let y = x.matmul(&w);
-        let loss_at = |net: &dyn Module| f64::try_from(net.forward(&x).mse_loss(&y, tch::Reduction::Mean)).unwrap();
+        let loss_at = |net: &dyn Module| {
+            f64::try_from(net.forward(&x).mse_loss(&y, tch::Reduction::Mean)).unwrap()
+        };
         let first = loss_at(&net);
         for _ in 0..200 {
             let loss = net.forward(&x).mse_loss(&y, tch::Reduction::Mean);

@@ -3,10 +3,13 @@
 //! folders, queues or SQLite.
 
 pub mod audio;
+pub mod baseline;
 pub mod character;
 pub mod curve;
+pub mod dataset;
 pub mod device;
 pub mod error;
+pub mod eval;
 pub mod formats;
 pub mod metrics;
 pub mod plot;

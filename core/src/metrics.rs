@@ -40,8 +40,16 @@ pub const KEY_MATCH_FRAMES: f64 = 2.0;
 /// Scores `pred` against `truth`, channel by channel (same order, same lengths), with
 /// `train_mean[c]` the training mean of channel c (the still face `skill` is measured against).
 pub fn score(truth: &[Series], pred: &[Series], train_mean: &[f64]) -> Scores {
-    assert_eq!(truth.len(), pred.len(), "truth and prediction must have the same channels");
-    assert_eq!(truth.len(), train_mean.len(), "one training mean per channel");
+    assert_eq!(
+        truth.len(),
+        pred.len(),
+        "truth and prediction must have the same channels"
+    );
+    assert_eq!(
+        truth.len(),
+        train_mean.len(),
+        "one training mean per channel"
+    );
     let mut sse = 0.0;
     let mut sse_mean = 0.0;
     let mut abs = 0.0;
@@ -52,7 +60,11 @@ pub fn score(truth: &[Series], pred: &[Series], train_mean: &[f64]) -> Scores {
     let mut corrs = Vec::new();
     let (mut tp, mut pred_keys, mut truth_keys) = (0usize, 0usize, 0usize);
     for ((t, p), &mean) in truth.iter().zip(pred).zip(train_mean) {
-        assert_eq!(t.values.len(), p.values.len(), "truth and prediction must cover the same frames");
+        assert_eq!(
+            t.values.len(),
+            p.values.len(),
+            "truth and prediction must cover the same frames"
+        );
         for (&tv, &pv) in t.values.iter().zip(&p.values) {
             sse += (pv - tv).powi(2);
             sse_mean += (mean - tv).powi(2);
@@ -79,16 +91,27 @@ pub fn score(truth: &[Series], pred: &[Series], train_mean: &[f64]) -> Scores {
     let precision = ratio(tp as f64, pred_keys as f64);
     let recall = ratio(tp as f64, truth_keys as f64);
     let key_f1 = if tp == 0 {
-        if pred_keys + truth_keys == 0 { f64::NAN } else { 0.0 }
+        if pred_keys + truth_keys == 0 {
+            f64::NAN
+        } else {
+            0.0
+        }
     } else {
         2.0 * precision * recall / (precision + recall)
     };
     Scores {
         skill: 1.0 - ratio(sse, sse_mean),
         mae: ratio(abs, n as f64),
-        corr: if corrs.is_empty() { f64::NAN } else { corrs.iter().sum::<f64>() / corrs.len() as f64 },
+        corr: if corrs.is_empty() {
+            f64::NAN
+        } else {
+            corrs.iter().sum::<f64>() / corrs.len() as f64
+        },
         vel_mae: ratio(vel_abs, n_vel as f64),
-        jitter_ratio: ratio(jitter_pred / n_acc.max(1) as f64, jitter_truth / n_acc.max(1) as f64),
+        jitter_ratio: ratio(
+            jitter_pred / n_acc.max(1) as f64,
+            jitter_truth / n_acc.max(1) as f64,
+        ),
         key_count_ratio: ratio(pred_keys as f64, truth_keys as f64),
         key_f1,
         channels: truth.len(),
@@ -119,7 +142,11 @@ fn pearson(a: &[f64], b: &[f64]) -> f64 {
         va += (x - ma).powi(2);
         vb += (y - mb).powi(2);
     }
-    if va <= 0.0 || vb <= 0.0 { 0.0 } else { cov / (va * vb).sqrt() }
+    if va <= 0.0 || vb <= 0.0 {
+        0.0
+    } else {
+        cov / (va * vb).sqrt()
+    }
 }
 
 /// Size of the largest one-to-one matching of key frames within `tolerance`. Both lists are
@@ -151,7 +178,10 @@ mod tests {
     use super::*;
 
     fn series(values: &[f64], keys: &[f64]) -> Series {
-        Series { values: values.to_vec(), key_frames: keys.to_vec() }
+        Series {
+            values: values.to_vec(),
+            key_frames: keys.to_vec(),
+        }
     }
 
     #[test]
@@ -201,7 +231,10 @@ mod tests {
 
     #[test]
     fn still_channels_are_left_out_of_corr() {
-        let truth = [series(&[0.0, 0.001, 0.0], &[]), series(&[0.0, 1.0, 0.0], &[])];
+        let truth = [
+            series(&[0.0, 0.001, 0.0], &[]),
+            series(&[0.0, 1.0, 0.0], &[]),
+        ];
         let pred = [series(&[0.5, 0.0, 0.5], &[]), series(&[0.0, 1.0, 0.0], &[])];
         assert!((score(&truth, &pred, &[0.0, 0.3]).corr - 1.0).abs() < 1e-12);
     }

@@ -52,41 +52,75 @@ const COLOURS: [RGBColor; 5] = [
 
 /// Writes the panels stacked in one PNG, sharing the frame axis from `start_frame`.
 pub fn write_png(path: &Path, title: &str, start_frame: f64, panels: &[Panel]) -> Result<()> {
-    let draw_err = |e: &dyn std::fmt::Display| Error::format(path, format!("cannot draw plot: {e}"));
+    let draw_err =
+        |e: &dyn std::fmt::Display| Error::format(path, format!("cannot draw plot: {e}"));
     let text = font_available();
     let height = 60 + 220 * panels.len().max(1) as u32;
     let root = BitMapBackend::new(path, (1600, height)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| draw_err(&e))?;
     let root = if text {
-        root.titled(title, ("sans-serif", 26)).map_err(|e| draw_err(&e))?
+        root.titled(title, ("sans-serif", 26))
+            .map_err(|e| draw_err(&e))?
     } else {
         root.margin(40, 0, 0, 0)
     };
-    for (area, panel) in root.split_evenly((panels.len().max(1), 1)).iter().zip(panels) {
-        let frames = panel.traces.iter().map(|t| t.values.len()).max().unwrap_or(1).max(2);
+    for (area, panel) in root
+        .split_evenly((panels.len().max(1), 1))
+        .iter()
+        .zip(panels)
+    {
+        let frames = panel
+            .traces
+            .iter()
+            .map(|t| t.values.len())
+            .max()
+            .unwrap_or(1)
+            .max(2);
         let (lo, hi) = panel
             .traces
             .iter()
             .flat_map(|t| t.values.iter().copied())
             .filter(|v| v.is_finite())
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| (lo.min(v), hi.max(v)));
-        let (lo, hi) = if lo.is_finite() { (lo, hi.max(lo + 1e-3)) } else { (0.0, 1.0) };
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
+                (lo.min(v), hi.max(v))
+            });
+        let (lo, hi) = if lo.is_finite() {
+            (lo, hi.max(lo + 1e-3))
+        } else {
+            (0.0, 1.0)
+        };
         let pad = (hi - lo) * 0.08;
         let x_range = start_frame..start_frame + (frames - 1) as f64;
         let mut builder = ChartBuilder::on(area);
-        builder.margin(8).x_label_area_size(if text { 28 } else { 0 }).y_label_area_size(if text { 60 } else { 0 });
+        builder
+            .margin(8)
+            .x_label_area_size(if text { 28 } else { 0 })
+            .y_label_area_size(if text { 60 } else { 0 });
         if text {
             builder.caption(panel.channel, ("sans-serif", 18));
         }
-        let mut chart = builder.build_cartesian_2d(x_range, lo - pad..hi + pad).map_err(|e| draw_err(&e))?;
+        let mut chart = builder
+            .build_cartesian_2d(x_range, lo - pad..hi + pad)
+            .map_err(|e| draw_err(&e))?;
         if text {
-            chart.configure_mesh().light_line_style(WHITE.mix(0.0)).draw().map_err(|e| draw_err(&e))?;
+            chart
+                .configure_mesh()
+                .light_line_style(WHITE.mix(0.0))
+                .draw()
+                .map_err(|e| draw_err(&e))?;
         }
         for (i, trace) in panel.traces.iter().enumerate() {
             let colour = COLOURS[i % COLOURS.len()];
-            let points = trace.values.iter().enumerate().map(|(f, &v)| (start_frame + f as f64, v));
+            let points = trace
+                .values
+                .iter()
+                .enumerate()
+                .map(|(f, &v)| (start_frame + f as f64, v));
             let series = chart
-                .draw_series(LineSeries::new(points, colour.stroke_width(if i == 0 { 2 } else { 1 })))
+                .draw_series(LineSeries::new(
+                    points,
+                    colour.stroke_width(if i == 0 { 2 } else { 1 }),
+                ))
                 .map_err(|e| draw_err(&e))?;
             if text {
                 series
@@ -128,8 +162,16 @@ mod tests {
         let panels = [Panel {
             channel: "jaw_ctrl.translateY",
             traces: vec![
-                Trace { label: "truth", values: &truth, key_frames: &[1000.0, 1031.0] },
-                Trace { label: "ridge", values: &pred, key_frames: &[1015.0] },
+                Trace {
+                    label: "truth",
+                    values: &truth,
+                    key_frames: &[1000.0, 1031.0],
+                },
+                Trace {
+                    label: "ridge",
+                    values: &pred,
+                    key_frames: &[1015.0],
+                },
             ],
         }];
         write_png(&path, "synthetic", 1000.0, &panels).unwrap();

@@ -13,8 +13,13 @@ pub const SAMPLE_RATE: u32 = 16_000;
 
 /// The channels of the synthetic character, in order. The last one never moves (it tests that
 /// constant channels are dropped).
-pub const CHANNELS: [&str; 5] =
-    ["jaw_ctrl.translateY", "mouth_ctrl.wide", "tongue_ctrl.up", "brow_ctrl.raise", "head_ctrl.rotateY"];
+pub const CHANNELS: [&str; 5] = [
+    "jaw_ctrl.translateY",
+    "mouth_ctrl.wide",
+    "tongue_ctrl.up",
+    "brow_ctrl.raise",
+    "head_ctrl.rotateY",
+];
 
 /// One synthetic shot: audio and its animation.
 #[derive(Debug, Clone)]
@@ -69,7 +74,12 @@ pub fn shot(seed: u64, seconds: f64, fps: f64, start_frame: i64, sadness: f64) -
             loudness: rng.range(0.4, 1.0),
         });
         // Pauses between syllables, now and then a longer one between "words".
-        t += len + if rng.range(0.0, 1.0) < 0.25 { rng.range(0.3, 0.7) } else { rng.range(0.03, 0.12) };
+        t += len
+            + if rng.range(0.0, 1.0) < 0.25 {
+                rng.range(0.3, 0.7)
+            } else {
+                rng.range(0.03, 0.12)
+            };
     }
 
     let envelope = |s: &Syllable, time: f64| {
@@ -115,11 +125,19 @@ pub fn shot(seed: u64, seconds: f64, fps: f64, start_frame: i64, sadness: f64) -
     };
     let open = |time: f64| at(time - 0.02, &|s, t| envelope(s, t));
     let wide = |time: f64| at(time - 0.02, &|s, t| envelope(s, t) * s.brightness);
-    let tongue = |time: f64| at(time, &|s, t| envelope(s, t) * (1.0 - s.brightness) * (s.pitch - 110.0) / 110.0);
+    let tongue = |time: f64| {
+        at(time, &|s, t| {
+            envelope(s, t) * (1.0 - s.brightness) * (s.pitch - 110.0) / 110.0
+        })
+    };
     let mouth_scale = 1.0 - 0.4 * sadness;
     let raw: [Vec<f64>; 5] = [
-        (0..n_frames).map(|i| 0.8 * mouth_scale * open(frame_time(i))).collect(),
-        (0..n_frames).map(|i| 0.6 * mouth_scale * wide(frame_time(i))).collect(),
+        (0..n_frames)
+            .map(|i| 0.8 * mouth_scale * open(frame_time(i)))
+            .collect(),
+        (0..n_frames)
+            .map(|i| 0.6 * mouth_scale * wide(frame_time(i)))
+            .collect(),
         (0..n_frames).map(|i| 0.5 * tongue(frame_time(i))).collect(),
         (0..n_frames)
             .map(|i| 0.3 + 0.15 * (TAU * frame_time(i) / 3.0 + seed as f64).sin() - 0.25 * sadness)
@@ -132,7 +150,11 @@ pub fn shot(seed: u64, seconds: f64, fps: f64, start_frame: i64, sadness: f64) -
         .map(|(name, values)| {
             let smoothed = gaussian_smooth(&values, 1.5);
             // The animator's keys, and the curve they make (the truth an animator would publish).
-            let keys = Reduction { prominence: 0.02, tolerance: 0.01 }.reduce(&smoothed, start_frame as f64);
+            let keys = Reduction {
+                prominence: 0.02,
+                tolerance: 0.01,
+            }
+            .reduce(&smoothed, start_frame as f64);
             let samples = curve::sample(&keys, start_frame as f64, n_frames);
             (name.to_string(), keys, samples)
         })
@@ -141,7 +163,13 @@ pub fn shot(seed: u64, seconds: f64, fps: f64, start_frame: i64, sadness: f64) -
     if sadness > 0.0 {
         emotion.insert("sad".to_string(), sadness);
     }
-    Shot { audio, fps, start_frame, emotion, channels }
+    Shot {
+        audio,
+        fps,
+        start_frame,
+        emotion,
+        channels,
+    }
 }
 
 /// Gaussian smoothing with sigma in frames (edges renormalised).
@@ -150,7 +178,9 @@ pub fn gaussian_smooth(values: &[f64], sigma: f64) -> Vec<f64> {
         return values.to_vec();
     }
     let radius = (3.0 * sigma).ceil() as isize;
-    let weights: Vec<f64> = (-radius..=radius).map(|k| (-(k * k) as f64 / (2.0 * sigma * sigma)).exp()).collect();
+    let weights: Vec<f64> = (-radius..=radius)
+        .map(|k| (-(k * k) as f64 / (2.0 * sigma * sigma)).exp())
+        .collect();
     let n = values.len() as isize;
     (0..n)
         .map(|i| {
@@ -179,8 +209,14 @@ mod tests {
         assert_eq!(a.channels.len(), CHANNELS.len());
         let jaw = &a.channels[0].2;
         assert_eq!(jaw.len(), 96);
-        assert!(jaw.iter().cloned().fold(0.0, f64::max) > 0.2, "the jaw opens");
-        assert!(a.channels[4].2.iter().all(|&v| v == 0.0), "the head never moves");
+        assert!(
+            jaw.iter().cloned().fold(0.0, f64::max) > 0.2,
+            "the jaw opens"
+        );
+        assert!(
+            a.channels[4].2.iter().all(|&v| v == 0.0),
+            "the head never moves"
+        );
         assert_ne!(shot(8, 4.0, 24.0, 1001, 0.0).audio, a.audio);
     }
 
@@ -192,7 +228,11 @@ mod tests {
 
     #[test]
     fn smoothing_keeps_a_constant_and_spreads_a_spike() {
-        assert!(gaussian_smooth(&[2.0; 9], 2.0).iter().all(|v| (v - 2.0).abs() < 1e-12));
+        assert!(
+            gaussian_smooth(&[2.0; 9], 2.0)
+                .iter()
+                .all(|v| (v - 2.0).abs() < 1e-12)
+        );
         let spike = gaussian_smooth(&[0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0], 1.0);
         assert!(spike[3] < 1.0 && spike[2] > 0.0 && (spike[2] - spike[4]).abs() < 1e-12);
     }

@@ -1,11 +1,19 @@
 //! The command line: parsing, logging set-up, and dispatch to the subcommands.
 
+use std::path::PathBuf;
 use std::process::ExitCode;
 
-use clap::{Parser, Subcommand};
+use clap::{Args, Parser, Subcommand};
+
+use crate::evaluate;
+use crate::import::{self, FacegoodOptions, LiveLinkOptions};
 
 #[derive(Debug, Parser)]
-#[command(name = "audio2rig", version, about = "Learns a show's facial animation style and keys new dialogue on the rig.")]
+#[command(
+    name = "audio2rig",
+    version,
+    about = "Learns a show's facial animation style and keys new dialogue on the rig."
+)]
 pub struct Cli {
     /// More logging (-v debug, -vv trace).
     #[arg(short, long, action = clap::ArgAction::Count, global = true)]
@@ -18,7 +26,70 @@ pub struct Cli {
 }
 
 #[derive(Debug, Subcommand)]
-enum Command {}
+enum Command {
+    /// Turn dense takes (FACEGOOD .npy + .wav, Live Link Face CSV) into publish folders.
+    #[command(subcommand)]
+    Import(ImportCommand),
+    /// Score key files against a held-out publish, beside the mean-pose and ridge baselines.
+    Eval(EvalArgs),
+}
+
+#[derive(Debug, Subcommand)]
+enum ImportCommand {
+    /// FACEGOOD takes: `<take>.npy` (frames x channels) + `<take>.wav`, names in channel_names.npy.
+    Facegood {
+        /// Folder with the takes (or one .npy).
+        dir: PathBuf,
+        /// The show root the publish folders go under.
+        #[arg(long)]
+        root: PathBuf,
+        #[arg(long, default_value = "shirley")]
+        character: String,
+        #[arg(long, default_value = "facegood")]
+        seq: String,
+        #[arg(long, default_value_t = 30.0)]
+        fps: f64,
+        /// Import only these takes (file stems).
+        #[arg(long = "take")]
+        takes: Vec<String>,
+    },
+    /// Live Link Face CSVs (60 fps ARKit); the emotion label is the CSV's folder name.
+    Livelink {
+        dir: PathBuf,
+        #[arg(long)]
+        root: PathBuf,
+        #[arg(long, default_value = "livelink_actor")]
+        character: String,
+        #[arg(long, default_value = "livelink")]
+        seq: String,
+    },
+}
+
+#[derive(Debug, Args)]
+struct EvalArgs {
+    /// Training publishes: version folders, or folders above them (the newest version of each
+    /// shot is used). The baselines are fit on these.
+    #[arg(long, required = true, num_args = 1..)]
+    train: Vec<PathBuf>,
+    /// The held-out publish (a version folder, or a folder with one publish under it).
+    #[arg(long)]
+    test: PathBuf,
+    /// The training take that chooses ridge's penalty (a substring of its name; default: the last).
+    #[arg(long)]
+    validation: Option<String>,
+    /// Key files (audio2rig-keys) to score.
+    #[arg(long = "pred", num_args = 1..)]
+    predictions: Vec<PathBuf>,
+    /// Character config (TOML) with the face parts; default parts when absent.
+    #[arg(long)]
+    character: Option<PathBuf>,
+    /// Folder for PNG plots of truth vs predictions.
+    #[arg(long)]
+    plots: Option<PathBuf>,
+    /// Print the report as JSON instead of a table.
+    #[arg(long)]
+    json: bool,
+}
 
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
@@ -40,7 +111,9 @@ fn init_logging(verbose: u8, json: bool) {
     };
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default));
-    let builder = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr);
+    let builder = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr);
     if json {
         builder.json().init();
     } else {
@@ -49,5 +122,60 @@ fn init_logging(verbose: u8, json: bool) {
 }
 
 fn run(command: Command) -> anyhow::Result<()> {
-    match command {}
+    match command {
+        Command::Import(ImportCommand::Facegood {
+            dir,
+            root,
+            character,
+            seq,
+            fps,
+            takes,
+        }) => {
+            let opts = FacegoodOptions {
+                seq,
+                fps,
+                takes,
+                ..FacegoodOptions::default()
+            };
+            report_imported(import::import_facegood(&dir, &root, &character, &opts)?);
+        }
+        Command::Import(ImportCommand::Livelink {
+            dir,
+            root,
+            character,
+            seq,
+        }) => {
+            let opts = LiveLinkOptions {
+                seq,
+                ..LiveLinkOptions::default()
+            };
+            report_imported(import::import_livelink(&dir, &root, &character, &opts)?);
+        }
+        Command::Eval(args) => {
+            let report = evaluate::run(&evaluate::EvalOptions {
+                train: args.train,
+                test: args.test,
+                validation: args.validation,
+                predictions: args.predictions,
+                character: args.character,
+                plots: args.plots,
+            })?;
+            if args.json {
+                println!("{}", serde_json::to_string_pretty(&report)?);
+            } else {
+                print!("{}", evaluate::table(&report));
+            }
+        }
+    }
+    Ok(())
+}
+
+fn report_imported(written: Vec<PathBuf>) {
+    for dir in &written {
+        println!("published {}", dir.display());
+    }
+    println!(
+        "{} publish version(s) written (takes already published are skipped)",
+        written.len()
+    );
 }

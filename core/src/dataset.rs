@@ -1,0 +1,145 @@
+//! Takes as the learning core sees them: dense values and truth keys per channel, and the audio
+//! aligned to the animation's frames. Built from the formats; knows nothing about folders.
+
+use std::collections::BTreeMap;
+
+use crate::audio::{Audio, LogMel, MelConfig, MelExtractor, frame_windows};
+use crate::curve::{self, Key, Reduction};
+use crate::formats::anim::Anim;
+use crate::{Error, Result};
+
+/// One shot's animation and audio.
+#[derive(Debug, Clone)]
+pub struct Take {
+    pub name: String,
+    pub fps: f64,
+    pub start_frame: i64,
+    pub channels: Vec<String>,
+    /// `[channel][frame]`, frame 0 at `start_frame`.
+    pub values: Vec<Vec<f64>>,
+    /// Truth keys per channel: the animator's where the data has them, else the reduction rule's.
+    pub keys: Vec<Vec<Key>>,
+    /// 16 kHz mono; empty for captures without sound.
+    pub audio: Vec<f32>,
+    /// The animation frame at which the audio starts.
+    pub audio_start_frame: f64,
+    pub emotion: BTreeMap<String, f64>,
+}
+
+impl Take {
+    /// A take from an anim (validated here), its audio and its publish metadata.
+    pub fn new(
+        name: impl Into<String>,
+        anim: &Anim,
+        audio: Option<&Audio>,
+        audio_start_frame: f64,
+        emotion: BTreeMap<String, f64>,
+    ) -> Result<Self> {
+        let name = name.into();
+        anim.validate()
+            .map_err(|e| Error::Invalid(format!("{name}: {e}")))?;
+        let n = anim.frame_count();
+        let mut values = Vec::with_capacity(anim.channels.len());
+        let mut keys = Vec::with_capacity(anim.channels.len());
+        for channel in &anim.channels {
+            let dense = if channel.samples.is_empty() {
+                curve::sample(&channel.keys, anim.start_frame as f64, n)
+            } else {
+                channel.samples.clone()
+            };
+            let truth_keys = if channel.keys.is_empty() {
+                Reduction::default().reduce(&dense, anim.start_frame as f64)
+            } else {
+                channel.keys.clone()
+            };
+            values.push(dense);
+            keys.push(truth_keys);
+        }
+        Ok(Take {
+            name,
+            fps: anim.fps,
+            start_frame: anim.start_frame,
+            channels: anim.channels.iter().map(|c| c.name.clone()).collect(),
+            values,
+            keys,
+            audio: audio.map(|a| a.samples.clone()).unwrap_or_default(),
+            audio_start_frame,
+            emotion,
+        })
+    }
+
+    pub fn frame_count(&self) -> usize {
+        self.values.first().map_or(0, Vec::len)
+    }
+
+    pub fn channel_index(&self, name: &str) -> Option<usize> {
+        self.channels.iter().position(|c| c == name)
+    }
+
+    /// Seconds into the audio at which animation frame index 0 starts.
+    pub fn audio_offset_seconds(&self) -> f64 {
+        (self.start_frame as f64 - self.audio_start_frame) / self.fps
+    }
+
+    /// The log-mel spectrogram of the take's audio.
+    pub fn log_mel(&self) -> Result<LogMel> {
+        Ok(MelExtractor::new(&MelConfig::default())?.compute(&self.audio))
+    }
+
+    /// Log-mel windows centred on every frame: `frames * (2 * context + 1) * bands` values.
+    pub fn windows(&self, mel: &LogMel, context: usize) -> Vec<f32> {
+        frame_windows(
+            mel,
+            self.fps,
+            self.frame_count(),
+            self.audio_offset_seconds(),
+            context,
+        )
+    }
+}
+
+/// Per channel name: the mean over all frames of the takes that have it.
+pub fn channel_means(takes: &[Take]) -> BTreeMap<String, f64> {
+    let mut sums: BTreeMap<String, (f64, usize)> = BTreeMap::new();
+    for take in takes {
+        for (name, values) in take.channels.iter().zip(&take.values) {
+            let entry = sums.entry(name.clone()).or_default();
+            entry.0 += values.iter().sum::<f64>();
+            entry.1 += values.len();
+        }
+    }
+    sums.into_iter()
+        .map(|(name, (sum, n))| (name, sum / n.max(1) as f64))
+        .collect()
+}
+
+/// A channel whose range over all takes stays below this never moves (FACEGOOD has channels that
+/// drift by 5e-5: solver noise, not animation).
+pub const STILL_RANGE: f64 = 1e-3;
+
+/// Channels that move anywhere in the takes (the others are dropped: nothing to learn), in the
+/// order of their first appearance.
+pub fn moving_channels(takes: &[Take]) -> Vec<String> {
+    let mut range: Vec<(String, f64, f64)> = Vec::new();
+    for take in takes {
+        for (name, values) in take.channels.iter().zip(&take.values) {
+            let (lo, hi) = values
+                .iter()
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &v| {
+                    (lo.min(v), hi.max(v))
+                });
+            match range.iter_mut().find(|(n, _, _)| n == name) {
+                Some(r) => {
+                    r.1 = r.1.min(lo);
+                    r.2 = r.2.max(hi);
+                }
+                None => range.push((name.clone(), lo, hi)),
+            }
+        }
+    }
+    range
+        .into_iter()
+        .filter(|(_, lo, hi)| hi - lo > STILL_RANGE)
+        .map(|(n, _, _)| n)
+        .collect()
+}
