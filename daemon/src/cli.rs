@@ -27,6 +27,12 @@ pub struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// The main job end to end on a small SYNTHETIC character (no data needed).
+    Demo {
+        /// Where the synthetic show, results and plots go.
+        #[arg(long, default_value = "audio2rig-demo")]
+        out: PathBuf,
+    },
     /// Turn dense takes (FACEGOOD .npy + .wav, Live Link Face CSV) into publish folders.
     #[command(subcommand)]
     Import(ImportCommand),
@@ -123,6 +129,16 @@ fn init_logging(verbose: u8, json: bool) {
 
 fn run(command: Command) -> anyhow::Result<()> {
     match command {
+        Command::Demo { out } => {
+            println!(
+                "audio2rig demo: a SYNTHETIC character (tone syllables, rule-made curves), not real data"
+            );
+            let report = crate::demo::run(&crate::demo::DemoOptions {
+                out,
+                ..Default::default()
+            })?;
+            print!("{}", evaluate::table(&report));
+        }
         Command::Import(ImportCommand::Facegood {
             dir,
             root,

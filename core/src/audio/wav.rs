@@ -247,3 +247,24 @@ fn downmix<const W: usize>(
         }
     }
 }
+
+/// Writes mono samples as 16-bit PCM, atomically (a reader never sees half a WAV). Samples are
+/// clipped to [-1, 1].
+pub fn write_wav(path: &Path, samples: &[f32], sample_rate: u32) -> Result<()> {
+    let spec = hound::WavSpec {
+        channels: 1,
+        sample_rate,
+        bits_per_sample: 16,
+        sample_format: hound::SampleFormat::Int,
+    };
+    let mut bytes = Cursor::new(Vec::with_capacity(44 + samples.len() * 2));
+    let fail = |e: hound::Error| Error::wav(path, format!("cannot encode: {e}"));
+    let mut writer = hound::WavWriter::new(&mut bytes, spec).map_err(fail)?;
+    for &s in samples {
+        writer
+            .write_sample((s.clamp(-1.0, 1.0) * 32767.0).round() as i16)
+            .map_err(fail)?;
+    }
+    writer.finalize().map_err(fail)?;
+    crate::formats::write_atomic(path, bytes.get_ref())
+}
