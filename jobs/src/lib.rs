@@ -1,1 +1,37 @@
-//! The durable job queue and the model store, on SQLite (filled by the queue issue).
+//! The durable job queue and the model store of audio2rig, on SQLite.
+//!
+//! - [`Db`] opens the database deliberately (WAL, one writer, busy timeout, foreign keys) and
+//!   applies the embedded migrations, refusing a database from a newer build.
+//! - [`Queue`] is the job queue: idempotent enqueue, atomic claims with leases, fenced completion,
+//!   retries with backoff, `dead` jobs kept and re-queueable, cancellation.
+//! - [`Worker`] runs a [`Handler`] over the queue with heartbeats and graceful shutdown.
+//! - [`ModelStore`] keeps every model version, verifies bundles on load, and gates promotion.
+//! - [`Shots`] records the published shot versions seen.
+//!
+//! See `jobs/README.md` for the schema and the job state machine.
+
+mod db;
+mod error;
+mod job;
+mod models;
+mod queue;
+mod retry_policy;
+mod shots;
+mod worker;
+
+pub use db::{Db, DbOptions, MIGRATOR, latest_schema_version};
+pub use error::{Error, Result};
+pub use job::{
+    Attempt, AttemptOutcome, Job, JobId, JobKind, JobState, NewJob, infer_key, train_key,
+};
+pub use models::{
+    GateConfig, GateOutcome, ModelBundle, ModelInfo, ModelState, ModelStore, NewModel, ShotRef,
+    TrainingManifest, ValidationMetrics, sha256_hex,
+};
+pub use queue::{Enqueued, FailOutcome, JobFilter, Lease, Queue, QueueConfig};
+pub use retry_policy::{RetryPolicy, RetryPolicyBuilder};
+pub use shots::{NewShot, Shot, ShotChange, ShotStatus, Shots, content_sha256};
+pub use worker::{Handler, JobContext, JobError, Worker, WorkerConfig};
+
+/// Re-exported so callers can build [`Worker::run`]'s shutdown token without depending on it.
+pub use tokio_util::sync::CancellationToken;

@@ -1,0 +1,168 @@
+//! Queue throughput on a real SQLite file: enqueue, claim-complete with 1 and 4 workers, and the
+//! size on disk per 10,000 finished jobs. `cargo bench -p audio2rig-jobs`.
+
+use std::time::{Duration, Instant};
+
+use audio2rig_jobs::{
+    CancellationToken, Db, Handler, JobContext, JobError, JobKind, JobState, NewJob, Queue,
+    QueueConfig, Worker, WorkerConfig,
+};
+use serde_json::json;
+
+const JOBS: usize = 10_000;
+
+/// A payload and result about the size the daemon's inference jobs have.
+fn payload(i: usize) -> serde_json::Value {
+    json!({
+        "wav": format!("/show/sq010/sh{:04}/audio2rig/in/take_{i}.wav", i % 500),
+        "sha256": format!("{:064x}", i),
+        "character": "shirley",
+        "model_version": 4,
+    })
+}
+
+struct Noop;
+
+impl Handler for Noop {
+    async fn handle(&self, ctx: JobContext) -> Result<serde_json::Value, JobError> {
+        Ok(json!({ "keys": format!("take_{}.keys.json", ctx.job.id), "channels": 52 }))
+    }
+}
+
+async fn open(dir: &std::path::Path, name: &str) -> Queue {
+    let db = Db::open(dir.join(name)).await.expect("open");
+    Queue::new(
+        db,
+        QueueConfig {
+            lease: Duration::from_secs(60),
+            ..QueueConfig::default()
+        },
+    )
+}
+
+fn rate(n: usize, elapsed: Duration) -> f64 {
+    n as f64 / elapsed.as_secs_f64()
+}
+
+/// Claim-complete cycles per second with `workers` slots sharing the process's writer.
+async fn drain(q: &Queue, workers: usize) -> f64 {
+    let shutdown = CancellationToken::new();
+    let worker = Worker::new(
+        q.clone(),
+        Noop,
+        WorkerConfig {
+            slots: workers,
+            kinds: Vec::new(),
+            poll_interval: Duration::from_millis(5),
+        },
+    );
+    let start = Instant::now();
+    let run = tokio::spawn(worker.run(shutdown.clone()));
+    loop {
+        let counts = q.counts().await.expect("counts");
+        if counts[&JobState::Succeeded] as usize == JOBS {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    let elapsed = start.elapsed();
+    shutdown.cancel();
+    run.await.expect("join").expect("worker");
+    rate(JOBS, elapsed)
+}
+
+fn main() {
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .expect("runtime");
+    rt.block_on(async {
+        let dir = tempfile::tempdir().expect("tempdir");
+        println!("audio2rig-jobs queue benchmark, {JOBS} jobs per run, SQLite file in {}", dir.path().display());
+
+        // Enqueue, one transaction per job (the watcher's path).
+        let q = open(dir.path(), "enqueue.sqlite").await;
+        let start = Instant::now();
+        for i in 0..JOBS {
+            q.enqueue(NewJob::new(JobKind::INFER, payload(i)).idempotency_key(format!("k{i}")))
+                .await
+                .expect("enqueue");
+        }
+        println!("enqueue, one per transaction:   {:>8.0} jobs/s", rate(JOBS, start.elapsed()));
+        // The same keys again: idempotent no-ops.
+        let start = Instant::now();
+        for i in 0..JOBS {
+            q.enqueue(NewJob::new(JobKind::INFER, payload(i)).idempotency_key(format!("k{i}")))
+                .await
+                .expect("enqueue");
+        }
+        println!("enqueue, existing key:          {:>8.0} jobs/s", rate(JOBS, start.elapsed()));
+
+        // Enqueue in batches (a rescan after startup).
+        let qb = open(dir.path(), "batch.sqlite").await;
+        let start = Instant::now();
+        for chunk in (0..JOBS).collect::<Vec<_>>().chunks(500) {
+            qb.enqueue_many(chunk.iter().map(|&i| NewJob::new(JobKind::INFER, payload(i))))
+                .await
+                .expect("enqueue_many");
+        }
+        println!("enqueue, batches of 500:        {:>8.0} jobs/s", rate(JOBS, start.elapsed()));
+
+        // The queue calls alone, no worker around them.
+        let qd = open(dir.path(), "direct.sqlite").await;
+        qd.enqueue_many((0..JOBS).map(|i| NewJob::new(JobKind::INFER, payload(i))))
+            .await
+            .expect("enqueue_many");
+        let start = Instant::now();
+        let mut claim_time = Duration::ZERO;
+        while let Some(lease) = {
+            let t = Instant::now();
+            let l = qd.claim("bench", &[]).await.expect("claim");
+            claim_time += t.elapsed();
+            l
+        } {
+            qd.complete(&lease, &json!({"keys": "x"})).await.expect("complete");
+        }
+        let elapsed = start.elapsed();
+        println!(
+            "claim-complete, direct loop:    {:>8.0} jobs/s (claim {:.0} us, complete {:.0} us)",
+            rate(JOBS, elapsed),
+            claim_time.as_secs_f64() * 1e6 / JOBS as f64,
+            (elapsed - claim_time).as_secs_f64() * 1e6 / JOBS as f64
+        );
+
+        println!("claim-complete, 1 worker:       {:>8.0} jobs/s", drain(&q, 1).await);
+        println!("claim-complete, 4 workers:      {:>8.0} jobs/s", drain(&qb, 4).await);
+
+        // Four worker processes' worth of connections on one file, contending for the lock.
+        let qp = open(dir.path(), "procs.sqlite").await;
+        qp.enqueue_many((0..JOBS).map(|i| NewJob::new(JobKind::INFER, payload(i))))
+            .await
+            .expect("enqueue_many");
+        let shutdown = CancellationToken::new();
+        let start = Instant::now();
+        let mut runs = Vec::new();
+        for _ in 0..4 {
+            let q = open(dir.path(), "procs.sqlite").await;
+            let worker = Worker::new(q, Noop, WorkerConfig { slots: 1, kinds: Vec::new(), poll_interval: Duration::from_millis(5) });
+            runs.push(tokio::spawn(worker.run(shutdown.clone())));
+        }
+        while qp.counts().await.expect("counts")[&JobState::Succeeded] as usize != JOBS {
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+        let elapsed = start.elapsed();
+        shutdown.cancel();
+        for r in runs {
+            r.await.expect("join").expect("worker");
+        }
+        println!("claim-complete, 4 connections:  {:>8.0} jobs/s", rate(JOBS, elapsed));
+
+        q.db().checkpoint().await.expect("checkpoint");
+        let bytes = q.db().size_on_disk().await.expect("size");
+        println!(
+            "size on disk per 10,000 finished jobs (with attempt history): {:.2} MiB ({} bytes/job)",
+            bytes as f64 / (1024.0 * 1024.0) * 10_000.0 / JOBS as f64,
+            bytes / JOBS as u64
+        );
+    });
+}
