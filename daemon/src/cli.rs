@@ -27,6 +27,10 @@ pub struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// The job queue: list, show, re-queue (retry) and cancel jobs.
+    Jobs(crate::commands::jobs::JobsArgs),
+    /// The model store: list, show, activate (through the gate), roll back, export.
+    Models(crate::commands::models::ModelsArgs),
     /// The main job end to end on a small SYNTHETIC character (no data needed).
     Demo {
         /// Where the synthetic show, results and plots go.
@@ -129,6 +133,8 @@ fn init_logging(verbose: u8, json: bool) {
 
 fn run(command: Command) -> anyhow::Result<()> {
     match command {
+        Command::Jobs(args) => crate::commands::jobs::run(args)?,
+        Command::Models(args) => crate::commands::models::run(args)?,
         Command::Demo { out } => {
             println!(
                 "audio2rig demo: a SYNTHETIC character (tone syllables, rule-made curves), not real data"

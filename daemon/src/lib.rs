@@ -1,6 +1,7 @@
 //! The `audio2rig` binary's logic: command line, config, watcher, scheduler, local API.
 
 pub mod cli;
+pub mod commands;
 pub mod demo;
 pub mod evaluate;
 pub mod import;
