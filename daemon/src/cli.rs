@@ -21,6 +21,9 @@ pub struct Cli {
     /// Log as JSON lines instead of human-readable text.
     #[arg(long, global = true)]
     log_json: bool,
+    /// Where networks run: cpu (default), cuda, or auto (cuda when libtorch sees a GPU).
+    #[arg(long, global = true, default_value = "cpu")]
+    device: audio2rig_core::device::DeviceChoice,
     #[command(subcommand)]
     command: Command,
 }
@@ -104,7 +107,7 @@ struct EvalArgs {
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
     init_logging(cli.verbose, cli.log_json);
-    match run(cli.command) {
+    match run(cli.command, cli.device) {
         Ok(()) => ExitCode::SUCCESS,
         Err(err) => {
             eprintln!("error: {err:#}");
@@ -131,7 +134,10 @@ fn init_logging(verbose: u8, json: bool) {
     }
 }
 
-fn run(command: Command) -> anyhow::Result<()> {
+fn run(command: Command, device: audio2rig_core::device::DeviceChoice) -> anyhow::Result<()> {
+    // Resolved up front so that `--device cuda` on a machine without one fails before any work.
+    let device = device.resolve()?;
+    tracing::debug!(?device, "compute device");
     match command {
         Command::Jobs(args) => crate::commands::jobs::run(args)?,
         Command::Models(args) => crate::commands::models::run(args)?,
