@@ -15,7 +15,9 @@ use crate::job::{Job, JobId, JobKind};
 use crate::queue::{Lease, Queue};
 
 /// Runs jobs. Handlers must be idempotent: delivery is at least once (a worker killed after
-/// doing the work but before recording it has its job run again).
+/// doing the work but before recording it has its job run again). Stopping is cooperative: a
+/// handler should watch [`JobContext::cancellation`] (long CPU work: between steps, or run it in
+/// `spawn_blocking` and check a flag), because its slot stays busy until it returns.
 pub trait Handler: Send + Sync + 'static {
     fn handle(
         &self,

@@ -114,7 +114,7 @@ async fn killed_worker_is_taken_over_and_fenced_out() {
     assert_eq!(attempt, 1);
 
     // Alive, the child heartbeats: well past one lease period the job is still its own.
-    tokio::time::sleep(LEASE * 2).await;
+    tokio::time::sleep(LEASE * 3 / 2).await;
     assert_eq!(q.reclaim_expired().await.unwrap(), 0);
     let job = q.get(id).await.unwrap();
     assert_eq!(
