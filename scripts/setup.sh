@@ -48,7 +48,8 @@ if [ ! -f "$dest/.complete" ]; then
     spec=$(echo "$file" | sed -E 's/^([A-Za-z0-9_]+)-([0-9.]+)-.*/\1==\2/; s/_/-/g')
     log "downloading $spec"
     python3 -m pip download --quiet --no-deps --only-binary=:all: \
-      --python-version 3.11 --platform manylinux_2_28_x86_64 \
+      --python-version 3.11 --platform manylinux_2_28_x86_64 --platform manylinux_2_25_x86_64 \
+      --platform manylinux_2_17_x86_64 --platform manylinux2014_x86_64 \
       -d "$wheels" "$spec"
     echo "$sum  $wheels/$file" | sha256sum -c --status \
       || { log "sha256 mismatch for $wheels/$file; delete it and re-run"; exit 1; }
