@@ -9,10 +9,12 @@ use crate::{Error, Result};
 /// Ridge regression settings.
 #[derive(Debug, Clone)]
 pub struct RidgeConfig {
-    /// Mel frames each side of the frame's centre (26 ~ +-260 ms).
+    /// Mel frames each side of the frame's centre. +-130 ms scored best on the FACEGOOD validation
+    /// take (0.229 against 0.221 at +-260 ms, 0.216 at +-400 ms): a linear map gains nothing from
+    /// far context, which it can only average.
     pub context: usize,
-    /// Every `stride`-th mel frame of the window is used: neighbours at 10 ms are nearly the same,
-    /// and halving the features makes the solve four times cheaper.
+    /// Every `stride`-th mel frame of the window is used (neighbours 10 ms apart are nearly the
+    /// same; a stride keeps wide windows affordable).
     pub stride: usize,
     /// Candidate penalties, as multiples of the mean eigenvalue of the feature covariance.
     pub alphas: Vec<f64>,
@@ -21,8 +23,8 @@ pub struct RidgeConfig {
 impl Default for RidgeConfig {
     fn default() -> Self {
         RidgeConfig {
-            context: 26,
-            stride: 2,
+            context: 13,
+            stride: 1,
             alphas: vec![1e-3, 3e-3, 1e-2, 3e-2, 0.1, 0.3, 1.0, 3.0, 10.0],
         }
     }
