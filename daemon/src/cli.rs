@@ -45,6 +45,10 @@ enum Command {
     Import(ImportCommand),
     /// Score key files against a held-out publish, beside the mean-pose and ridge baselines.
     Eval(EvalArgs),
+    /// Publish a shot from a Maya .anim (or anim.json) and its WAV, as the Maya hook does.
+    Publish(crate::publish_cmd::PublishArgs),
+    /// Key files: export as Maya .anim, or sample the curves at every frame (JSON).
+    Keys(crate::keys_cmd::KeysArgs),
 }
 
 #[derive(Debug, Subcommand)]
@@ -179,6 +183,8 @@ fn run(command: Command, device: audio2rig_core::device::DeviceChoice) -> anyhow
             };
             report_imported(import::import_livelink(&dir, &root, &character, &opts)?);
         }
+        Command::Publish(args) => crate::publish_cmd::run(args)?,
+        Command::Keys(args) => crate::keys_cmd::run(args)?,
         Command::Eval(args) => {
             let report = evaluate::run(&evaluate::EvalOptions {
                 train: args.train,

@@ -5,5 +5,7 @@ pub mod commands;
 pub mod demo;
 pub mod evaluate;
 pub mod import;
+pub mod keys_cmd;
 pub mod layout;
+pub mod publish_cmd;
 pub mod takes;

@@ -1,0 +1,210 @@
+"""Live preview: the daemon's `POST /preview` turns a WAV and settings into keys (an
+`audio2rig-keys` document) without a drop; the session puts them on the rig at once, and Apply
+keeps them (one undo step) or Cancel puts back what was there.
+
+The endpoint (maya-hooks/README.md documents it):
+
+    POST {base}/preview   Content-Type: application/json
+    {"wav": "/abs/path/to/line.wav"}            or {"wav_base64": "<the WAV's bytes>"}
+     + "settings": {...audio2rig-settings fields...}, optional "character": "shirley"
+    -> 200 with an audio2rig-keys document; an error is a 4xx/5xx with {"error": "..."}.
+
+Standard library only (urllib): Maya's Python has no `requests`.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import os
+import urllib.error
+import urllib.request
+from typing import Any, Mapping
+
+from . import formats
+from .dcc import Scene
+from .errors import DaemonError, HookError
+from .formats import KeyFile
+from .pull import REPLACE, PullOptions, PullPlan, PullReport, apply, plan
+
+DEFAULT_URL = "http://127.0.0.1:7878"
+URL_ENV = "AUDIO2RIG_API"
+
+
+def default_url() -> str:
+    return os.environ.get(URL_ENV, DEFAULT_URL).rstrip("/")
+
+
+class PreviewClient:
+    """A client of the daemon's local API."""
+
+    def __init__(self, base_url: str | None = None, timeout: float = 30.0) -> None:
+        self.base_url = (base_url or default_url()).rstrip("/")
+        self.timeout = timeout
+
+    def preview(
+        self,
+        wav: str | None = None,
+        wav_bytes: bytes | None = None,
+        settings: Mapping[str, Any] | None = None,
+        character: str | None = None,
+    ) -> KeyFile:
+        """Keys for a WAV (by path, which the daemon must see, or by content) and settings."""
+        if (wav is None) == (wav_bytes is None):
+            raise HookError("preview needs a WAV path or its bytes (one of them)")
+        body: dict[str, Any] = {}
+        if wav is not None:
+            body["wav"] = os.path.abspath(wav)
+        else:
+            body["wav_base64"] = base64.b64encode(wav_bytes or b"").decode("ascii")
+        if settings:
+            problem = formats.settings_problems(settings)
+            if problem:
+                raise HookError(f"preview settings: {problem}")
+            body["settings"] = dict(settings)
+        if character:
+            body["character"] = character
+        url = f"{self.base_url}/preview"
+        data = self._post(url, body)
+        return formats.keys_from_str(data, f"{url} response")
+
+    def _post(self, url: str, body: Mapping[str, Any]) -> bytes:
+        request = urllib.request.Request(
+            url,
+            data=json.dumps(body).encode("utf-8"),
+            headers={"Content-Type": "application/json", "Accept": "application/json"},
+            method="POST",
+        )
+        try:
+            with urllib.request.urlopen(request, timeout=self.timeout) as response:
+                return response.read()
+        except urllib.error.HTTPError as e:
+            raise DaemonError(f"{url}: {e.code} {_error_message(e)}") from None
+        except urllib.error.URLError as e:
+            raise DaemonError(
+                f"{url}: no audio2rig daemon answers ({e.reason}); start it, or point "
+                f"{URL_ENV} at it"
+            ) from None
+        except OSError as e:  # timeouts and resets
+            raise DaemonError(f"{url}: {e}") from None
+
+
+def _error_message(e: urllib.error.HTTPError) -> str:
+    try:
+        raw = e.read()
+        doc = json.loads(raw.decode("utf-8"))
+        if isinstance(doc, dict) and doc.get("error"):
+            return str(doc["error"])
+        return raw.decode("utf-8", "replace")[:500]
+    except (OSError, ValueError):
+        return str(e.reason)
+
+
+def preview_settings(
+    emotion: Mapping[str, float] | None = None,
+    key_density: float | None = None,
+    tangent: str | None = None,
+    rate: int | None = None,
+    value: Mapping[str, float] | None = None,
+    smooth: Mapping[str, float] | None = None,
+) -> dict[str, Any]:
+    """Settings (the sidecar's fields) from the preview window's controls; absent = default."""
+    out: dict[str, Any] = {}
+    if emotion is not None:
+        out["emotion"] = {k: float(v) for k, v in emotion.items() if v > 0}
+    if key_density is not None:
+        out["key_density"] = float(key_density)
+    filters: dict[str, Any] = {}
+    if tangent is not None:
+        filters["tangent"] = tangent
+    if rate is not None and rate > 1:
+        filters["rate"] = int(rate)
+    if value:
+        filters["value"] = dict(value)
+    if filters:
+        out["filters"] = filters
+    if smooth:
+        out["smooth"] = dict(smooth)
+    return out
+
+
+class PreviewSession:
+    """Previews keys on the rig: `update` replaces the rig's curves with the daemon's answer,
+    without undo records; `apply` keeps the last answer as one undo step; `cancel` restores."""
+
+    def __init__(
+        self,
+        scene: Scene,
+        client: PreviewClient,
+        wav: str,
+        options: PullOptions | None = None,
+        character: str | None = None,
+    ) -> None:
+        self.scene = scene
+        self.client = client
+        self.wav = wav
+        self.character = character
+        self.options = options or PullOptions()
+        self._snapshots: list[Any] = []
+        self._touched: set[str] = set()
+        self._last: PullPlan | None = None
+        self.closed = False
+
+    @property
+    def last(self) -> PullPlan | None:
+        return self._last
+
+    def update(self, settings: Mapping[str, Any]) -> PullPlan:
+        """Asks the daemon and shows its keys on the rig at once."""
+        self._check_open()
+        keys = self.client.preview(wav=self.wav, settings=settings, character=self.character)
+        opts = PullOptions(
+            namespace=self.options.namespace,
+            mode=REPLACE,
+            frame_offset=self.options.frame_offset,
+            align_to=self.options.align_to,
+            allow_missing=self.options.allow_missing,
+        )
+        candidates = self.scene.candidate_plugs([c.name for c in keys.channels])
+        p = plan(keys, candidates, self.scene.fps(), opts)
+        new = [plug for plug in p.curves if plug not in self._touched]
+        if new:
+            # Remember what was there before the first change to each plug, for cancel.
+            self._snapshots.append(self.scene.snapshot(new))
+            self._touched.update(new)
+        with self.scene.without_undo():
+            for plug, ks in p.curves.items():
+                self.scene.set_keys(plug, ks, p.start, p.end)
+        self.scene.redraw()
+        self._last = p
+        return p
+
+    def apply(self) -> PullReport | None:
+        """Keeps the last preview: the rig goes back to how it was, then the keys are set in one
+        undo chunk (in the options' mode), so one undo returns to before the preview."""
+        self._check_open()
+        last = self._last
+        self._restore()
+        self.closed = True
+        if last is None:
+            return None
+        return apply(self.scene, last, self.options)
+
+    def cancel(self) -> None:
+        """Puts back what was there before the preview."""
+        if self.closed:
+            return
+        self._restore()
+        self.closed = True
+
+    def _restore(self) -> None:
+        with self.scene.without_undo():
+            for snap in reversed(self._snapshots):
+                self.scene.restore(snap)
+        self._snapshots.clear()
+        self._touched.clear()
+        self.scene.redraw()
+
+    def _check_open(self) -> None:
+        if self.closed:
+            raise HookError("this preview was already applied or cancelled")
