@@ -77,14 +77,18 @@ def run_audio2rig(*args: str | os.PathLike[str]) -> subprocess.CompletedProcess[
 
 
 class FakeDaemon:
-    """Answers `POST /preview` on 127.0.0.1 as the daemon will; `respond(request_json)` returns
-    (status, body) and `requests` keeps what was asked."""
+    """Answers like the daemon's API on 127.0.0.1: `respond(request_json)` for `POST /preview`
+    and `respond_get(path)` for GETs return (status, body); `requests` keeps what was asked."""
 
     def __init__(self) -> None:
         self.requests: list[dict[str, Any]] = []
         self.respond: Callable[[dict[str, Any]], tuple[int, bytes]] = lambda _req: (
             500,
             b'{"error": "no answer configured"}',
+        )
+        self.respond_get: Callable[[str], tuple[int, bytes]] = lambda _path: (
+            404,
+            b'{"error": "no such endpoint"}',
         )
         daemon = self
 
@@ -99,6 +103,15 @@ class FakeDaemon:
                     status, data = 404, b'{"error": "no such endpoint"}'
                 else:
                     status, data = daemon.respond(body)
+                self.send_response(status)
+                self.send_header("Content-Type", "application/json")
+                self.send_header("Content-Length", str(len(data)))
+                self.end_headers()
+                self.wfile.write(data)
+
+            def do_GET(self) -> None:
+                daemon.requests.append({"_path": self.path, "_method": "GET"})
+                status, data = daemon.respond_get(self.path)
                 self.send_response(status)
                 self.send_header("Content-Type", "application/json")
                 self.send_header("Content-Length", str(len(data)))

@@ -10,10 +10,11 @@ from pathlib import Path
 
 import pytest
 
-from audio2rig_hooks import formats
+from audio2rig_hooks import formats, pull
 from audio2rig_hooks.curves import Key
 from audio2rig_hooks.errors import DaemonError, HookError
-from audio2rig_hooks.preview import PreviewClient, PreviewSession, preview_settings
+from audio2rig_hooks.layout import Layout
+from audio2rig_hooks.preview import DaemonClient, PreviewSession, preview_settings
 from audio2rig_hooks.pull import LAYER, PullOptions
 from conftest import FakeDaemon, write_wav
 from memory_scene import MemoryScene
@@ -32,14 +33,14 @@ def answer_by_emotion(req: dict) -> tuple[int, bytes]:
 def test_client_posts_the_wav_and_settings(daemon: FakeDaemon, tmp_path: Path):
     daemon.respond = answer_by_emotion
     wav = write_wav(tmp_path / "line.wav", 0.5)
-    client = PreviewClient(daemon.url)
+    client = DaemonClient(daemon.url)
     settings = preview_settings(
         emotion={"happy": 0.7, "sad": 0.0}, key_density=0.5, tangent="clamped", rate=2
     )
     kf = client.preview(wav=str(wav), settings=settings, character="shirley")
     req = daemon.requests[-1]
     assert req["_path"] == "/preview" and req["_content_type"] == "application/json"
-    assert req["wav"] == str(wav) and req["character"] == "shirley"
+    assert req["path"] == str(wav) and req["character"] == "shirley"
     assert req["settings"] == {
         "emotion": {"happy": 0.7},
         "key_density": 0.5,
@@ -52,7 +53,7 @@ def test_client_posts_the_wav_and_settings(daemon: FakeDaemon, tmp_path: Path):
 
 
 def test_daemon_errors_are_reported(daemon: FakeDaemon, tmp_path: Path):
-    client = PreviewClient(daemon.url)
+    client = DaemonClient(daemon.url)
     daemon.respond = lambda req: (422, json.dumps({"error": "line.wav: not a WAV file"}).encode())
     with pytest.raises(DaemonError, match="/preview: 422 line.wav: not a WAV file"):
         client.preview(wav="line.wav")
@@ -69,7 +70,7 @@ def test_no_daemon_is_a_clear_error():
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]  # nothing listens once closed
-    client = PreviewClient(f"http://127.0.0.1:{port}", timeout=2)
+    client = DaemonClient(f"http://127.0.0.1:{port}", timeout=2)
     with pytest.raises(DaemonError, match="no audio2rig daemon answers.*AUDIO2RIG_API"):
         client.preview(wav="line.wav")
 
@@ -86,7 +87,7 @@ def test_preview_session_updates_applies_and_cancels(daemon: FakeDaemon):
     s = rig()
     before = {p: list(k) for p, k in s.keys.items()}
     session = PreviewSession(
-        s, PreviewClient(daemon.url), "line.wav", PullOptions(namespace="shirley", align_to=1001)
+        s, DaemonClient(daemon.url), "line.wav", PullOptions(namespace="shirley", align_to=1001)
     )
     funnel = "shirley:FgBlendShape.mouth_funnel_dl"
     for w in (0.2, 0.6, 0.9):
@@ -101,7 +102,7 @@ def test_preview_session_updates_applies_and_cancels(daemon: FakeDaemon):
         session.update({})
 
     session = PreviewSession(
-        s, PreviewClient(daemon.url), "line.wav", PullOptions(namespace="shirley", align_to=1001)
+        s, DaemonClient(daemon.url), "line.wav", PullOptions(namespace="shirley", align_to=1001)
     )
     session.update(preview_settings(emotion={"happy": 0.3}))
     session.update(preview_settings(emotion={"happy": 0.8}))
@@ -120,7 +121,7 @@ def test_preview_apply_onto_a_layer(daemon: FakeDaemon):
     s = rig()
     session = PreviewSession(
         s,
-        PreviewClient(daemon.url),
+        DaemonClient(daemon.url),
         "line.wav",
         PullOptions(namespace="shirley", mode=LAYER, layer_name="preview"),
     )
@@ -132,3 +133,31 @@ def test_preview_apply_onto_a_layer(daemon: FakeDaemon):
         Key(990, 0.2),
         Key(1005, 0.4, 0.01, 0.01),
     ]
+
+
+def test_results_of_a_shot_through_the_api(daemon: FakeDaemon, tmp_path: Path):
+    """A workstation that does not see the results folder asks the daemon where the results are
+    (GET /results/{seq}/{shot}) and reads the newest key file."""
+    path = tmp_path / "elsewhere" / "line.keys.json"
+    path.parent.mkdir()
+    formats.write_keys(str(path), key_file())
+    listing = {
+        "seq": "sq010",
+        "shot": "sh0020",
+        "keys": [{"name": "line", "path": str(path), "summary": None}],
+        "errors": [
+            {"name": "old", "path": str(tmp_path / "gone.error.json"), "error": {"error": "x"}}
+        ],
+    }
+    daemon.respond_get = lambda p: (200, json.dumps(listing).encode())
+    client = DaemonClient(daemon.url)
+    results = client.results("sq010", "sh0020")
+    assert daemon.requests[-1]["_path"] == "/results/sq010/sh0020"
+    assert [r.name for r in results] == ["line", "old"]
+    layout = Layout(str(tmp_path / "show"))  # no results folder on this machine
+    assert pull.latest_result(layout, "sq010", "sh0020", client) == key_file()
+    with pytest.raises(HookError, match="plain name"):
+        client.results("sq010", "../etc")
+    daemon.respond_get = lambda p: (200, b"[]")
+    with pytest.raises(DaemonError, match="not a results listing"):
+        client.results("sq010", "sh0020")

@@ -1,13 +1,15 @@
-"""Live preview: the daemon's `POST /preview` turns a WAV and settings into keys (an
-`audio2rig-keys` document) without a drop; the session puts them on the rig at once, and Apply
-keeps them (one undo step) or Cancel puts back what was there.
+"""The daemon's local API, and live preview on top of it: `POST /preview` turns a WAV and
+settings into keys (an `audio2rig-keys` document) without a drop; the session puts them on the
+rig at once, and Apply keeps them (one undo step) or Cancel puts back what was there.
 
-The endpoint (maya-hooks/README.md documents it):
+The endpoints used (maya-hooks/README.md documents them):
 
     POST {base}/preview   Content-Type: application/json
-    {"wav": "/abs/path/to/line.wav"}            or {"wav_base64": "<the WAV's bytes>"}
+    {"path": "/abs/path/to/line.wav"}            or {"wav_base64": "<the WAV's bytes>"}
      + "settings": {...audio2rig-settings fields...}, optional "character": "shirley"
     -> 200 with an audio2rig-keys document; an error is a 4xx/5xx with {"error": "..."}.
+    GET {base}/results/{seq}/{shot}
+    -> {"keys": [{"name", "path", ...}], "errors": [{"name", "path", "error"}]}
 
 Standard library only (urllib): Maya's Python has no `requests`.
 """
@@ -18,6 +20,7 @@ import base64
 import json
 import os
 import urllib.error
+import urllib.parse
 import urllib.request
 from typing import Any, Mapping
 
@@ -25,9 +28,10 @@ from . import formats
 from .dcc import Scene
 from .errors import DaemonError, HookError
 from .formats import KeyFile
+from .layout import Result
 from .pull import REPLACE, PullOptions, PullPlan, PullReport, apply, plan
 
-DEFAULT_URL = "http://127.0.0.1:7878"
+DEFAULT_URL = "http://127.0.0.1:7450"
 URL_ENV = "AUDIO2RIG_API"
 
 
@@ -35,8 +39,8 @@ def default_url() -> str:
     return os.environ.get(URL_ENV, DEFAULT_URL).rstrip("/")
 
 
-class PreviewClient:
-    """A client of the daemon's local API."""
+class DaemonClient:
+    """A client of the daemon's local API (on loopback: the daemon binds 127.0.0.1)."""
 
     def __init__(self, base_url: str | None = None, timeout: float = 30.0) -> None:
         self.base_url = (base_url or default_url()).rstrip("/")
@@ -54,7 +58,8 @@ class PreviewClient:
             raise HookError("preview needs a WAV path or its bytes (one of them)")
         body: dict[str, Any] = {}
         if wav is not None:
-            body["wav"] = os.path.abspath(wav)
+            # The daemon reads it itself: an absolute path inside its watched roots.
+            body["path"] = os.path.abspath(wav)
         else:
             body["wav_base64"] = base64.b64encode(wav_bytes or b"").decode("ascii")
         if settings:
@@ -65,15 +70,44 @@ class PreviewClient:
         if character:
             body["character"] = character
         url = f"{self.base_url}/preview"
-        data = self._post(url, body)
+        data = self._request(url, body)
         return formats.keys_from_str(data, f"{url} response")
 
-    def _post(self, url: str, body: Mapping[str, Any]) -> bytes:
+    def results(self, seq: str, shot: str) -> list[Result]:
+        """The shot's results as the daemon lists them, newest first (by the files' times where
+        this machine sees them, else in the daemon's order)."""
+        for value, what in ((seq, "seq"), (shot, "shot")):
+            problem = formats.component_problem(value, what)
+            if problem:
+                raise HookError(problem)
+        url = f"{self.base_url}/results/{urllib.parse.quote(seq)}/{urllib.parse.quote(shot)}"
+        raw = self._request(url, None)
+        try:
+            doc = json.loads(raw.decode("utf-8"))
+            entries = [(e["name"], e["path"], "keys") for e in doc.get("keys", [])]
+            entries += [(e["name"], e["path"], "error") for e in doc.get("errors", [])]
+        except (ValueError, KeyError, TypeError, AttributeError) as e:
+            raise DaemonError(f"{url}: not a results listing ({e})") from None
+        by_name: dict[str, Result] = {}
+        for order, (name, path, kind) in enumerate(entries):
+            try:
+                mtime = os.path.getmtime(path)
+            except OSError:
+                mtime = -float(order)
+            r = by_name.setdefault(name, Result(name, None, None, mtime))
+            if kind == "keys":
+                r.keys_path = path
+            else:
+                r.error_path = path
+            r.mtime = max(r.mtime, mtime)
+        return sorted(by_name.values(), key=lambda r: -r.mtime)
+
+    def _request(self, url: str, body: Mapping[str, Any] | None) -> bytes:
         request = urllib.request.Request(
             url,
-            data=json.dumps(body).encode("utf-8"),
+            data=None if body is None else json.dumps(body).encode("utf-8"),
             headers={"Content-Type": "application/json", "Accept": "application/json"},
-            method="POST",
+            method="GET" if body is None else "POST",
         )
         try:
             with urllib.request.urlopen(request, timeout=self.timeout) as response:
@@ -135,7 +169,7 @@ class PreviewSession:
     def __init__(
         self,
         scene: Scene,
-        client: PreviewClient,
+        client: DaemonClient,
         wav: str,
         options: PullOptions | None = None,
         character: str | None = None,

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass, field
-from typing import Sequence
+from typing import Any, Sequence
 
 from . import formats
 from .curves import Key, retime
@@ -115,11 +115,17 @@ def pull(scene: Scene, keys: KeyFile, opts: PullOptions) -> PullReport:
     return apply(scene, plan(keys, candidates, scene.fps(), opts), opts)
 
 
-def latest_result(layout: Layout, seq: str, shot: str) -> KeyFile:
-    """The newest result of the shot's results folder; a failed drop's error is raised."""
+def latest_result(layout: Layout, seq: str, shot: str, client: Any = None) -> KeyFile:
+    """The newest result of the shot: from its results folder, else (when this machine does not
+    see it) from the daemon's API (`client`, a `preview.DaemonClient`). A newest drop that failed
+    raises its error."""
     results = find_results(layout, seq, shot)
+    where = layout.result_dir(seq, shot)
+    if not results and client is not None:
+        results = client.results(seq, shot)
+        where = f"{where} or {client.base_url}"
     if not results:
-        raise HookError(f"no results for {seq}/{shot} in {layout.result_dir(seq, shot)}")
+        raise HookError(f"no results for {seq}/{shot} in {where}")
     newest = results[0]
     if newest.error_path:
         raise HookError(f"{newest.name} failed: {_error_text(newest.error_path)}")

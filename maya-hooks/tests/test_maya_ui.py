@@ -1,0 +1,175 @@
+"""Maya's UI layer against the recording stand-in: start-up (deferred, none in batch mode), the
+menu and shelf button, pull's missing-controller question, and the live preview window driving
+the daemon through its slider callbacks."""
+
+from __future__ import annotations
+
+import runpy
+import sys
+import types
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from audio2rig_hooks import formats, maya_ui
+from audio2rig_hooks.curves import Key
+from audio2rig_hooks.preview import DaemonClient
+from conftest import HOOKS, FakeDaemon
+from fake_maya import FakeMaya, FakeMel
+from test_formats import key_file
+from test_maya_adapter import maya
+
+
+def test_install_adds_menu_and_shelf_button():
+    m, mel = FakeMaya(), FakeMel()
+    assert maya_ui.install(m, mel)
+    menu = m.ui[maya_ui.MENU]
+    assert menu["parent"] == "MayaWindow" and menu["label"] == "audio2rig"
+    labels = [w.get("label") for w in m.widgets("menuItem")]
+    assert labels[:4] == [
+        "Publish Shot Animation...",
+        "Pull Latest Result",
+        "Pull Key File...",
+        "Live Preview...",
+    ]
+    (button,) = m.widgets("shelfButton")
+    assert button["parent"] == maya_ui.SHELF and button["sourceType"] == "python"
+    assert "ui.preview_window()" in button["command"]
+    # Installing again replaces rather than duplicates.
+    maya_ui.install(m, mel)
+    assert len(m.widgets("menu")) == 1
+
+
+def test_nothing_is_installed_in_batch_mode():
+    m = FakeMaya()
+    m.batch = True
+    assert not maya_ui.install(m, FakeMel())
+    assert m.ui == {}
+
+
+def test_user_setup_defers_and_skips_batch(monkeypatch: pytest.MonkeyPatch):
+    for batch in (False, True):
+        m = FakeMaya()
+        m.batch = batch
+        deferred: list[Any] = []
+        maya_pkg = types.ModuleType("maya")
+        maya_pkg.cmds = m  # type: ignore[attr-defined]
+        maya_pkg.utils = types.SimpleNamespace(executeDeferred=deferred.append)  # type: ignore
+        monkeypatch.setitem(sys.modules, "maya", maya_pkg)
+        monkeypatch.setitem(sys.modules, "maya.cmds", m)  # type: ignore[arg-type]
+        monkeypatch.setitem(sys.modules, "maya.utils", maya_pkg.utils)  # type: ignore[arg-type]
+        monkeypatch.setitem(sys.modules, "maya.mel", FakeMel())  # type: ignore[arg-type]
+        maya_pkg.mel = sys.modules["maya.mel"]  # type: ignore[attr-defined]
+        runpy.run_path(str(HOOKS / "scripts" / "userSetup.py"))
+        assert len(deferred) == (0 if batch else 1)
+        assert m.ui == {}  # nothing before Maya's UI exists
+        if not batch:
+            deferred[0]()
+            assert maya_ui.MENU in m.ui
+
+
+def test_module_file_points_at_the_package():
+    mod = (HOOKS / "audio2rig.mod").read_text().splitlines()
+    assert mod[0].split()[:2] == ["+", "audio2rig"] and mod[0].split()[-1] == "."
+    assert (HOOKS / "scripts" / "audio2rig_hooks" / "__init__.py").exists()
+
+
+def shot_maya(tmp_path: Path) -> FakeMaya:
+    m = maya(tmp_path)
+    m.option_vars.update(
+        {
+            "audio2rig_root": str(tmp_path / "show"),
+            "audio2rig_character": "shirley",
+            "audio2rig_namespace": "shirley",
+        }
+    )
+    m.scene_name = str(tmp_path / "show" / "sq010" / "sh0020" / "maya" / "anim.ma")
+    return m
+
+
+def test_pull_latest_asks_before_setting_part_of_the_channels(tmp_path: Path):
+    m = shot_maya(tmp_path)
+    out = tmp_path / "show" / "sq010" / "sh0020" / "audio2rig" / "out"
+    out.mkdir(parents=True)
+    kf = key_file()
+    kf.channels[1].name = "tongue_ctrl.up"  # the rig has no tongue
+    formats.write_keys(str(out / "line.keys.json"), kf)
+    m.dialog_answers = ["Cancel"]
+    maya_ui.pull_latest(m)
+    (dialog,) = m.called("confirmDialog")
+    assert "tongue_ctrl.up: no such controller" in dialog[1]["message"]
+    assert not m.called("setKeyframe")
+    m.dialog_answers = ["Set the others"]
+    maya_ui.pull_latest(m)
+    keys = m.hermite_keys("shirley:FgBlendShape.mouth_funnel_dl")
+    # Aligned to the sound's start frame (1001): the file's frame 12 is 1013.
+    assert [k.frame for k in keys] == [1001, 1013, 1018.5]
+
+
+def test_menu_actions_show_errors_in_a_dialog(monkeypatch: pytest.MonkeyPatch):
+    m = FakeMaya()
+    maya_ui.install(m, FakeMel())
+    item = next(w for w in m.widgets("menuItem") if w.get("label") == "Pull Latest Result")
+    # Menu items call the actions with no arguments: they find maya.cmds themselves.
+    monkeypatch.setitem(sys.modules, "maya", types.SimpleNamespace(cmds=m))
+    item["command"]()
+    (dialog,) = m.called("confirmDialog")
+    assert "no show root" in dialog[1]["message"]
+    assert m.warnings and "no show root" in m.warnings[0]
+
+
+def test_preview_window_sliders_drive_the_daemon(tmp_path: Path, daemon: FakeDaemon):
+    def answer(req: dict) -> tuple[int, bytes]:
+        kf = key_file()
+        w = req.get("settings", {}).get("emotion", {}).get("sad", 0.0)
+        kf.channels[0].keys = [Key(0, 0.0), Key(10, w), Key(20, 0.0)]
+        return 200, formats.keys_to_bytes(kf)
+
+    daemon.respond = answer
+    m = shot_maya(tmp_path)
+    plug = "shirley:FgBlendShape.mouth_funnel_dl"
+    m.key(plug, 995, 0.25)
+    before = {t: vars(k).copy() for t, k in m.curves[plug].keys.items()}
+    ctl = maya_ui.preview_window(m, DaemonClient(daemon.url))
+    # The window opened and asked once with the defaults.
+    assert maya_ui.PREVIEW_WINDOW in m.ui and len(daemon.requests) == 1
+    assert daemon.requests[0]["path"] == str(tmp_path / "line.wav")
+    assert daemon.requests[0]["character"] == "shirley"
+    sliders = {w["label"]: w for w in m.widgets("floatSliderGrp")}
+    assert set(maya_ui.DEFAULT_EMOTIONS) <= set(sliders) and "key density" in sliders
+    # Releasing the "sad" slider at 0.6 re-keys the rig at once, without undo records.
+    sliders["sad"]["changeCommand"](0.6)
+    assert daemon.requests[-1]["settings"]["emotion"] == {"sad": 0.6}
+    assert m.cmd_getAttr(plug, time=1011) == pytest.approx(0.6)
+    assert m.open_chunks == 0 and not any("openChunk" in k for a, k in m.called("undoInfo"))
+    # Dragging asks at most every min_interval; the release always asks.
+    n = len(daemon.requests)
+    ctl.clock = lambda: 1e9  # long after the last request, then no time passes
+    sliders["sad"]["dragCommand"](0.7)
+    sliders["sad"]["dragCommand"](0.8)
+    assert len(daemon.requests) == n + 1
+    sliders["key density"]["changeCommand"](0.5)
+    assert daemon.requests[-1]["settings"]["key_density"] == 0.5
+    # Cancel restores the curve as it was and closes the window.
+    cancel = next(w for w in m.widgets("button") if w["label"] == "Cancel")
+    cancel["command"]()
+    assert {t: vars(k).copy() for t, k in m.curves[plug].keys.items()} == before
+    assert maya_ui.PREVIEW_WINDOW not in m.ui
+
+
+def test_preview_apply_is_one_undo_step(tmp_path: Path, daemon: FakeDaemon):
+    daemon.respond = lambda req: (200, formats.keys_to_bytes(key_file()))
+    m = shot_maya(tmp_path)
+    maya_ui.preview_window(m, DaemonClient(daemon.url))
+    apply = next(w for w in m.widgets("button") if w["label"] == "Apply")
+    apply["command"]()
+    chunks = [k for a, k in m.called("undoInfo") if "openChunk" in k]
+    assert chunks == [{"openChunk": True, "chunkName": "audio2rig pull"}]
+    assert m.open_chunks == 0 and m.undo_state is True
+    keys = m.hermite_keys("shirley:FgBlendShape.mouth_funnel_dl")
+    assert [k.frame for k in keys] == [1001, 1013, 1018.5]
+    # The uiDeleted job (closing the window) then finds nothing to restore.
+    (job,) = m.widgets("scriptJob")
+    job["uiDeleted"][1]()
+    assert len(m.hermite_keys("shirley:FgBlendShape.mouth_funnel_dl")) == 3
