@@ -152,12 +152,16 @@ def parse(text: str, name: str = "<.anim>", strict: bool = False) -> AnimFile:
 
     while pos < len(lines):
         n, ln = lines[pos]
+        if ln == "animData {":
+            raise fail(n, "animData without an anim line naming its attribute")
         words = statement(n, ln)
         pos += 1
         if words[0] != "anim":
             raise fail(n, f"expected an anim line, got {ln!r}")
         if len(words) == 4:
             continue  # `anim row child index;` placeholder for a node without curves
+        if len(words) == 6:
+            words.insert(1, words[1])  # `anim leaf node row child index;`: no full name
         if len(words) != 7:
             raise fail(n, f"anim line has {len(words) - 1} fields, expected 6: {ln!r}")
         try:
