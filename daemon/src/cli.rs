@@ -45,10 +45,31 @@ enum Command {
     Import(ImportCommand),
     /// Score key files against a held-out publish, beside the mean-pose and ridge baselines.
     Eval(EvalArgs),
+    /// Watch the show's folders: learn from new publishes, key every dropped WAV (docs/daemon.md).
+    Daemon(DaemonArgs),
+    /// What the daemon is doing: queue, models per character, last errors.
+    Status(StatusArgs),
     /// Publish a shot from a Maya .anim (or anim.json) and its WAV, as the Maya hook does.
     Publish(crate::publish_cmd::PublishArgs),
     /// Key files: export as Maya .anim, or sample the curves at every frame (JSON).
     Keys(crate::keys_cmd::KeysArgs),
+}
+
+#[derive(Debug, Args)]
+struct DaemonArgs {
+    /// The daemon's config (TOML; see daemon/config.example.toml).
+    #[arg(long)]
+    config: PathBuf,
+}
+
+#[derive(Debug, Args)]
+struct StatusArgs {
+    /// The daemon's config (TOML): where its API and database are.
+    #[arg(long)]
+    config: PathBuf,
+    /// Print the report as JSON (what GET /status answers).
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(Debug, Subcommand)]
@@ -111,7 +132,37 @@ struct EvalArgs {
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
     init_logging(cli.verbose, cli.log_json);
+    if let Command::Daemon(args) = &cli.command {
+        // Its own runtime; the local offset is read while the process has one thread.
+        return run_daemon(&args.config, cli.device);
+    }
     match run(cli.command, cli.device) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(err) => {
+            eprintln!("error: {err:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run_daemon(config: &std::path::Path, device: audio2rig_core::device::DeviceChoice) -> ExitCode {
+    let local_offset = time::UtcOffset::current_local_offset().unwrap_or(time::UtcOffset::UTC);
+    let result = (|| -> anyhow::Result<()> {
+        device.resolve()?;
+        let config = crate::config::Config::load(config)?;
+        let rt = tokio::runtime::Builder::new_multi_thread()
+            .enable_all()
+            .thread_name("audio2rig-daemon")
+            .build()?;
+        let result = rt.block_on(crate::daemon::run(
+            config,
+            crate::daemon::DaemonOptions { local_offset },
+        ));
+        // Training abandoned at shutdown runs on a blocking thread: do not wait for it.
+        rt.shutdown_timeout(std::time::Duration::from_secs(1));
+        result
+    })();
+    match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(err) => {
             eprintln!("error: {err:#}");
@@ -130,6 +181,7 @@ fn init_logging(verbose: u8, json: bool) {
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default));
     let builder = tracing_subscriber::fmt()
         .with_env_filter(filter)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .with_writer(std::io::stderr);
     if json {
         builder.json().init();
@@ -185,6 +237,10 @@ fn run(command: Command, device: audio2rig_core::device::DeviceChoice) -> anyhow
         }
         Command::Publish(args) => crate::publish_cmd::run(args)?,
         Command::Keys(args) => crate::keys_cmd::run(args)?,
+        Command::Daemon(_) => unreachable!("run before the dispatch"),
+        Command::Status(args) => {
+            crate::status::print(&crate::config::Config::load(&args.config)?, args.json)?
+        }
         Command::Eval(args) => {
             let report = evaluate::run(&evaluate::EvalOptions {
                 train: args.train,

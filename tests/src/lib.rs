@@ -1,5 +1,7 @@
 //! Helpers shared by the end-to-end tests: they run the real `audio2rig` binary.
 
+pub mod daemon;
+
 use std::path::PathBuf;
 use std::process::{Command, Output};
 use std::sync::OnceLock;

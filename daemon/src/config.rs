@@ -1,0 +1,578 @@
+//! The daemon's config: one TOML file (`audio2rig daemon --config FILE`); `daemon/config.example.toml`
+//! documents every key. Relative paths are relative to the config file's folder. A bad config is
+//! an error that names the file and the key.
+
+use std::collections::BTreeMap;
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use audio2rig_core::character::Character;
+use serde::Deserialize;
+
+use crate::layout::{Layout, Patterns};
+
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum ConfigError {
+    #[error("cannot read the config {}: {source}", path.display())]
+    Read {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// TOML syntax, an unknown key, or a value of the wrong type (toml's message names the key
+    /// and shows the line).
+    #[error("bad config {}: {message}", path.display())]
+    Parse { path: PathBuf, message: String },
+    #[error("bad config {}: `{key}`: {message}", path.display())]
+    Invalid {
+        path: PathBuf,
+        key: String,
+        message: String,
+    },
+}
+
+/// How the folders are watched (watchexec's `Watcher`): native events (inotify, FSEvents,
+/// ReadDirectoryChanges), or polling every interval for network shares (NFS, SMB) that deliver no
+/// events.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Watcher {
+    Native,
+    Poll(Duration),
+}
+
+/// The whole config, resolved: paths absolute, durations parsed, characters loaded.
+#[derive(Debug, Clone)]
+pub struct Config {
+    /// The file it came from.
+    pub path: PathBuf,
+    /// The show roots watched (canonical).
+    pub roots: Vec<PathBuf>,
+    pub patterns: Patterns,
+    pub database: PathBuf,
+    pub watcher: Watcher,
+    /// How long a dropped WAV's size and mtime must hold still before it counts.
+    pub settle: Duration,
+    /// Full scans that catch whatever events were missed.
+    pub reconcile_interval: Duration,
+    pub characters: BTreeMap<String, Character>,
+    /// Used for a drop whose shot has no published character and whose sidecar names none.
+    pub default_character: Option<String>,
+    pub training: TrainingConfig,
+    pub workers: WorkersConfig,
+    pub queue: QueueSettings,
+    pub api: ApiConfig,
+    pub results: ResultsConfig,
+    /// How long shutdown waits for running jobs before exiting anyway.
+    pub shutdown_timeout: Duration,
+}
+
+#[derive(Debug, Clone)]
+pub struct TrainingConfig {
+    /// A retrain starts this long after the last new publish of the character.
+    pub quiet_period: Duration,
+    /// Local time of the nightly full retrain (`HH:MM`), or none.
+    pub nightly: Option<(u8, u8)>,
+    /// Fewer ingested shots than this: no training yet.
+    pub min_shots: usize,
+    /// How much worse (skill) a candidate may be than the active model and still pass the gate.
+    pub gate_tolerance: f64,
+    /// Retired and rejected bundles kept per character (older ones are pruned; metadata stays).
+    pub keep_versions: usize,
+    /// Passed to the learning core: a size of training effort (`quick`, `normal`, `full`).
+    pub effort: String,
+    /// Training steps, overriding the effort's default.
+    pub steps: Option<u32>,
+}
+
+#[derive(Debug, Clone)]
+pub struct WorkersConfig {
+    pub infer: usize,
+    pub ingest: usize,
+    pub train: usize,
+}
+
+#[derive(Debug, Clone)]
+pub struct QueueSettings {
+    pub lease: Duration,
+    pub max_attempts: u32,
+}
+
+#[derive(Debug, Clone)]
+pub struct ApiConfig {
+    pub enabled: bool,
+    pub address: SocketAddr,
+}
+
+#[derive(Debug, Clone)]
+pub struct ResultsConfig {
+    /// Also write `<name>.anim` (Maya animImportExport) beside the key file.
+    pub maya_anim: bool,
+    /// Key every drop again when a new model version becomes active.
+    pub regenerate_on_new_model: bool,
+}
+
+// The file as written: everything optional but the roots.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Raw {
+    roots: Vec<PathBuf>,
+    #[serde(default)]
+    patterns: Option<Patterns>,
+    #[serde(default)]
+    database: Option<PathBuf>,
+    #[serde(default)]
+    watcher: RawWatcher,
+    #[serde(default)]
+    characters: BTreeMap<String, toml::Table>,
+    #[serde(default)]
+    default_character: Option<String>,
+    #[serde(default)]
+    training: RawTraining,
+    #[serde(default)]
+    workers: RawWorkers,
+    #[serde(default)]
+    queue: RawQueue,
+    #[serde(default)]
+    api: RawApi,
+    #[serde(default)]
+    results: RawResults,
+    #[serde(default)]
+    shutdown_timeout: Option<String>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawWatcher {
+    backend: Option<String>,
+    poll_interval: Option<String>,
+    settle: Option<String>,
+    reconcile_interval: Option<String>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawTraining {
+    quiet_period: Option<String>,
+    nightly: Option<String>,
+    min_shots: Option<usize>,
+    gate_tolerance: Option<f64>,
+    keep_versions: Option<usize>,
+    effort: Option<String>,
+    steps: Option<u32>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawWorkers {
+    infer: Option<usize>,
+    ingest: Option<usize>,
+    train: Option<usize>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawQueue {
+    lease: Option<String>,
+    max_attempts: Option<u32>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawApi {
+    enabled: Option<bool>,
+    address: Option<String>,
+    /// Binding anything but loopback must be asked for explicitly.
+    allow_remote: Option<bool>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawResults {
+    maya_anim: Option<bool>,
+    regenerate_on_new_model: Option<bool>,
+}
+
+pub const DEFAULT_API_ADDRESS: &str = "127.0.0.1:7450";
+
+impl Config {
+    /// Reads and checks the config file.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Self::from_toml(&text, path)
+    }
+
+    /// Parses `text` as if read from `path` (relative paths resolve against its folder).
+    pub fn from_toml(text: &str, path: &Path) -> Result<Self, ConfigError> {
+        let raw: Raw = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            path: path.to_path_buf(),
+            message: e.to_string().trim_end().to_string(),
+        })?;
+        let base = path
+            .parent()
+            .filter(|p| !p.as_os_str().is_empty())
+            .map(Path::to_path_buf)
+            .unwrap_or_else(|| PathBuf::from("."));
+        let base = std::fs::canonicalize(&base).unwrap_or(base);
+        let invalid = |key: &str, message: String| ConfigError::Invalid {
+            path: path.to_path_buf(),
+            key: key.to_string(),
+            message,
+        };
+        let dur = |key: &str, value: &Option<String>, default: Duration| match value {
+            None => Ok(default),
+            Some(v) => parse_duration(v).map_err(|m| invalid(key, m)),
+        };
+
+        if raw.roots.is_empty() {
+            return Err(invalid("roots", "give at least one show root".into()));
+        }
+        let mut roots = Vec::new();
+        for (i, root) in raw.roots.iter().enumerate() {
+            let abs = base.join(root);
+            let canonical = std::fs::canonicalize(&abs).map_err(|e| {
+                invalid(
+                    &format!("roots[{i}]"),
+                    format!("{}: {e} (a root must be an existing folder)", abs.display()),
+                )
+            })?;
+            if !canonical.is_dir() {
+                return Err(invalid(
+                    &format!("roots[{i}]"),
+                    format!("{} is not a folder", abs.display()),
+                ));
+            }
+            if roots
+                .iter()
+                .any(|r: &PathBuf| canonical.starts_with(r) || r.starts_with(&canonical))
+            {
+                return Err(invalid(
+                    &format!("roots[{i}]"),
+                    format!("{} overlaps another root", canonical.display()),
+                ));
+            }
+            roots.push(canonical);
+        }
+        let patterns = raw.patterns.unwrap_or_default();
+        Layout::with_patterns(&roots[0], patterns.clone())
+            .map_err(|e| invalid("patterns", e.to_string()))?;
+        let database = base.join(raw.database.unwrap_or_else(|| "audio2rig.db".into()));
+
+        let w = &raw.watcher;
+        let poll_interval = dur(
+            "watcher.poll_interval",
+            &w.poll_interval,
+            Duration::from_secs(2),
+        )?;
+        let watcher = match w.backend.as_deref().unwrap_or("native") {
+            "native" => Watcher::Native,
+            "poll" => Watcher::Poll(poll_interval),
+            other => {
+                return Err(invalid(
+                    "watcher.backend",
+                    format!("{other:?}: expected \"native\" or \"poll\""),
+                ));
+            }
+        };
+        if poll_interval.is_zero() {
+            return Err(invalid("watcher.poll_interval", "must be above 0".into()));
+        }
+        let settle = dur("watcher.settle", &w.settle, Duration::from_secs(2))?;
+        let reconcile_interval = dur(
+            "watcher.reconcile_interval",
+            &w.reconcile_interval,
+            Duration::from_secs(300),
+        )?;
+        if reconcile_interval < Duration::from_millis(100) {
+            return Err(invalid(
+                "watcher.reconcile_interval",
+                "must be at least 100ms".into(),
+            ));
+        }
+
+        let mut characters = BTreeMap::new();
+        for (name, table) in raw.characters {
+            let key = format!("characters.{name}");
+            let character = load_character(&name, table, &base).map_err(|m| invalid(&key, m))?;
+            characters.insert(name, character);
+        }
+        if let Some(default) = &raw.default_character
+            && !characters.contains_key(default)
+        {
+            return Err(invalid(
+                "default_character",
+                format!("{default:?} is not one of the [characters]"),
+            ));
+        }
+
+        let t = &raw.training;
+        let nightly = match t.nightly.as_deref() {
+            None | Some("") | Some("off") => None,
+            Some(v) => Some(parse_hhmm(v).map_err(|m| invalid("training.nightly", m))?),
+        };
+        let effort = t.effort.clone().unwrap_or_else(|| "normal".into());
+        if !["quick", "normal", "full"].contains(&effort.as_str()) {
+            return Err(invalid(
+                "training.effort",
+                format!("{effort:?}: expected \"quick\", \"normal\" or \"full\""),
+            ));
+        }
+        let gate_tolerance = t.gate_tolerance.unwrap_or(0.01);
+        if !(gate_tolerance.is_finite() && gate_tolerance >= 0.0) {
+            return Err(invalid("training.gate_tolerance", "must be >= 0".into()));
+        }
+        let training = TrainingConfig {
+            quiet_period: dur(
+                "training.quiet_period",
+                &t.quiet_period,
+                Duration::from_secs(600),
+            )?,
+            nightly,
+            min_shots: t.min_shots.unwrap_or(2).max(1),
+            gate_tolerance,
+            keep_versions: t.keep_versions.unwrap_or(5),
+            effort,
+            steps: t.steps,
+        };
+
+        let workers = WorkersConfig {
+            infer: raw.workers.infer.unwrap_or(2),
+            ingest: raw.workers.ingest.unwrap_or(1),
+            train: raw.workers.train.unwrap_or(1),
+        };
+        for (key, n) in [
+            ("workers.infer", workers.infer),
+            ("workers.ingest", workers.ingest),
+        ] {
+            if n == 0 {
+                return Err(invalid(key, "needs at least 1".into()));
+            }
+        }
+
+        let queue = QueueSettings {
+            lease: dur("queue.lease", &raw.queue.lease, Duration::from_secs(30))?,
+            max_attempts: raw.queue.max_attempts.unwrap_or(3).max(1),
+        };
+        if queue.lease < Duration::from_millis(300) {
+            return Err(invalid("queue.lease", "must be at least 300ms".into()));
+        }
+
+        let address = raw
+            .api
+            .address
+            .clone()
+            .unwrap_or_else(|| DEFAULT_API_ADDRESS.into());
+        let address: SocketAddr = address.parse().map_err(|e| {
+            invalid(
+                "api.address",
+                format!("{address:?}: {e} (expected an IP and a port, e.g. 127.0.0.1:7450)"),
+            )
+        })?;
+        if !address.ip().is_loopback() && !raw.api.allow_remote.unwrap_or(false) {
+            return Err(invalid(
+                "api.address",
+                format!(
+                    "{address} is not a loopback address: the API has no authentication; set \
+                     api.allow_remote = true to bind it anyway"
+                ),
+            ));
+        }
+        let api = ApiConfig {
+            enabled: raw.api.enabled.unwrap_or(true),
+            address,
+        };
+        let results = ResultsConfig {
+            maya_anim: raw.results.maya_anim.unwrap_or(true),
+            regenerate_on_new_model: raw.results.regenerate_on_new_model.unwrap_or(false),
+        };
+        let shutdown_timeout = dur(
+            "shutdown_timeout",
+            &raw.shutdown_timeout,
+            Duration::from_secs(30),
+        )?;
+        Ok(Config {
+            path: path.to_path_buf(),
+            roots,
+            patterns,
+            database,
+            watcher,
+            settle,
+            reconcile_interval,
+            characters,
+            default_character: raw.default_character,
+            training,
+            workers,
+            queue,
+            api,
+            results,
+            shutdown_timeout,
+        })
+    }
+
+    /// One layout per root.
+    pub fn layouts(&self) -> Vec<Layout> {
+        self.roots
+            .iter()
+            .map(|root| {
+                // Checked in `from_toml`.
+                Layout::with_patterns(root, self.patterns.clone())
+                    .unwrap_or_else(|_| Layout::new(root))
+            })
+            .collect()
+    }
+
+    /// Where a running daemon records the API address it bound (the config may say port 0).
+    pub fn api_address_file(&self) -> PathBuf {
+        let mut name = self.database.as_os_str().to_owned();
+        name.push(".api");
+        PathBuf::from(name)
+    }
+}
+
+/// `config = "file.toml"` (a character config), or the character config's keys inline.
+fn load_character(name: &str, mut table: toml::Table, base: &Path) -> Result<Character, String> {
+    if let Some(file) = table.remove("config") {
+        let file = file
+            .as_str()
+            .ok_or("`config` must be a path to a character config (TOML)")?;
+        if !table.is_empty() {
+            return Err(
+                "give either `config = \"file.toml\"` or the character's keys inline, not both"
+                    .into(),
+            );
+        }
+        let path = base.join(file);
+        let character = Character::read(&path).map_err(|e| e.to_string())?;
+        if character.name != name {
+            return Err(format!(
+                "{} names the character {:?}, not {name:?}",
+                path.display(),
+                character.name
+            ));
+        }
+        return Ok(character);
+    }
+    table
+        .entry("name")
+        .or_insert_with(|| toml::Value::String(name.to_string()));
+    let text = toml::to_string(&table).map_err(|e| e.to_string())?;
+    let character = Character::from_toml(&text, Path::new(&format!("[characters.{name}]")))
+        .map_err(|e| e.to_string())?;
+    if character.name != name {
+        return Err(format!(
+            "`name` is {:?}; it must be {name:?}",
+            character.name
+        ));
+    }
+    Ok(character)
+}
+
+/// `250ms`, `2s`, `1.5s`, `10m`, `1h`.
+pub fn parse_duration(text: &str) -> Result<Duration, String> {
+    let t = text.trim();
+    let split = t
+        .find(|c: char| !(c.is_ascii_digit() || c == '.'))
+        .unwrap_or(t.len());
+    let (number, unit) = t.split_at(split);
+    let value: f64 = number.parse().map_err(|_| {
+        format!("{text:?} is not a duration (write e.g. \"500ms\", \"2s\", \"10m\", \"1h\")")
+    })?;
+    let seconds = match unit.trim() {
+        "ms" => value / 1000.0,
+        "s" => value,
+        "m" | "min" => value * 60.0,
+        "h" => value * 3600.0,
+        _ => {
+            return Err(format!(
+                "{text:?}: unknown unit (use ms, s, m or h, e.g. \"2s\")"
+            ));
+        }
+    };
+    if !seconds.is_finite() || seconds > 1e9 {
+        return Err(format!("{text:?} is too long"));
+    }
+    Ok(Duration::from_secs_f64(seconds))
+}
+
+fn parse_hhmm(text: &str) -> Result<(u8, u8), String> {
+    let bad = || format!("{text:?}: expected a local time HH:MM like \"02:30\", or \"off\"");
+    let (h, m) = text.trim().split_once(':').ok_or_else(bad)?;
+    let h: u8 = h.parse().map_err(|_| bad())?;
+    let m: u8 = m.parse().map_err(|_| bad())?;
+    if h > 23 || m > 59 {
+        return Err(bad());
+    }
+    Ok((h, m))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn config(text: &str) -> Result<Config, ConfigError> {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::create_dir(dir.path().join("show")).unwrap();
+        let path = dir.path().join("daemon.toml");
+        let result = Config::from_toml(text, &path);
+        drop(dir);
+        result
+    }
+
+    #[test]
+    fn defaults_and_durations() {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::create_dir(dir.path().join("show")).unwrap();
+        let path = dir.path().join("daemon.toml");
+        let c = Config::from_toml(
+            "roots = [\"show\"]\n[watcher]\nbackend = \"poll\"\npoll_interval = \"500ms\"\n\
+             [characters.sam]\nfps = 24.0\n",
+            &path,
+        )
+        .unwrap();
+        assert_eq!(c.watcher, Watcher::Poll(Duration::from_millis(500)));
+        assert_eq!(c.settle, Duration::from_secs(2));
+        assert!(c.database.ends_with("audio2rig.db"));
+        assert_eq!(c.characters["sam"].fps, 24.0);
+        assert!(c.api.address.ip().is_loopback());
+        assert_eq!(parse_duration("1.5s").unwrap(), Duration::from_millis(1500));
+        assert_eq!(parse_duration("10m").unwrap(), Duration::from_secs(600));
+        assert!(parse_duration("10 parsecs").is_err());
+    }
+
+    #[test]
+    fn errors_name_the_key_and_the_file() {
+        let e = config("roots = [\"show\"]\n[watcher]\nbackend = \"inotify\"\n")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("watcher.backend") && e.contains("daemon.toml"),
+            "{e}"
+        );
+        let e = config("roots = [\"show\"]\n[watcher]\nsettle = \"soon\"\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("watcher.settle"), "{e}");
+        let e = config("roots = [\"show\"]\n[api]\naddress = \"0.0.0.0:80\"\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("api.address") && e.contains("loopback"), "{e}");
+        let e = config("roots = [\"show\"]\n[watcher]\nsetle = \"1s\"\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("setle") && e.contains("daemon.toml"), "{e}");
+        let e = config("roots = [\"nowhere\"]\n").unwrap_err().to_string();
+        assert!(e.contains("roots[0]"), "{e}");
+        let e = config("roots = [\"show\"]\ndefault_character = \"bob\"\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("default_character"), "{e}");
+        let e = config("roots = [\"show\"]\n[characters.sam]\nfps = -1.0\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("characters.sam") && e.contains("fps"), "{e}");
+    }
+}

@@ -1,0 +1,565 @@
+//! `audio2rig daemon`: shared state, a cheap cloneable [`Handle`] to it, and the components that
+//! run over it and talk over channels (atuin's daemon shape):
+//!
+//! ```text
+//!  notify ──FsEvent──> router ──DropMsg──> drops (settle, character, enqueue) ──> queue: infer
+//!  reconcile timer ──┘   └────PublishMsg──> publishes (hashes, record) ─────────> queue: ingest
+//!  workers: infer (key files), ingest (validate) ──Event::DataChanged──> scheduler ──> queue: train
+//!  worker: train ──Event::ModelActivated──> drops (waiting drops, regeneration)
+//!  api (axum) reads the handle; every task holds the Shutdown.
+//! ```
+
+use std::collections::{BTreeSet, HashMap, VecDeque};
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant, SystemTime};
+
+use audio2rig_jobs::{
+    Db, GateConfig, JobKind, ModelStore, Queue, QueueConfig, RetryPolicy, Shots, Worker,
+    WorkerConfig,
+};
+use serde::{Deserialize, Serialize};
+use tokio::sync::{broadcast, mpsc};
+use tokio::task::JoinSet;
+use tracing::{error, info, warn};
+
+use crate::config::Config;
+use crate::drops::{self, DropMsg, InferHandler};
+use crate::engine;
+use crate::ingest::{self, IngestHandler, PublishMsg};
+use crate::layout::Layout;
+use crate::metrics::{Metrics, inc};
+use crate::scheduler::{self, TrainHandler};
+use crate::shutdown::Shutdown;
+use crate::watch::{self, FsEvent, FsWatcher, Target};
+
+/// What components tell each other.
+#[derive(Debug, Clone)]
+pub enum Event {
+    /// A character's training data changed (a shot ingested or superseded).
+    DataChanged { character: String },
+    /// A new model version is active.
+    ModelActivated { character: String, version: u32 },
+}
+
+/// Something that went wrong, kept for `status`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct RecentError {
+    /// RFC 3339.
+    pub at: String,
+    /// `drop`, `publish`, `watch`, `train`, ...
+    pub what: String,
+    pub path: Option<String>,
+    pub message: String,
+}
+
+/// Options that do not come from the config file.
+#[derive(Debug, Clone)]
+pub struct DaemonOptions {
+    /// The local time zone's offset, read before any thread starts (the nightly schedule).
+    pub local_offset: time::UtcOffset,
+}
+
+impl Default for DaemonOptions {
+    fn default() -> Self {
+        DaemonOptions {
+            local_offset: time::UtcOffset::UTC,
+        }
+    }
+}
+
+/// The state every component shares.
+pub struct Shared {
+    pub config: Config,
+    pub options: DaemonOptions,
+    pub layouts: Vec<Layout>,
+    pub db: Db,
+    pub queue: Queue,
+    pub models: ModelStore,
+    pub shots: Shots,
+    pub metrics: Metrics,
+    pub events: broadcast::Sender<Event>,
+    pub shutdown: Shutdown,
+    pub started_at: SystemTime,
+    recent_errors: Mutex<VecDeque<RecentError>>,
+    /// (root, seq, shot) -> the characters with a complete publish there.
+    shot_characters: Mutex<HashMap<(usize, String, String), BTreeSet<String>>>,
+    /// character -> the loaded active-or-requested model.
+    model_cache: Mutex<HashMap<String, Arc<LoadedModel>>>,
+    /// Drops waiting for a model: WAV -> character.
+    pub(crate) waiting: Mutex<HashMap<PathBuf, String>>,
+    /// When each pending drop was first seen (drop-to-key-file latency).
+    pub(crate) first_seen: Mutex<HashMap<PathBuf, Instant>>,
+    api_address: Mutex<Option<SocketAddr>>,
+}
+
+/// A cheap, cloneable handle to the shared state.
+#[derive(Clone)]
+pub struct Handle(Arc<Shared>);
+
+impl std::ops::Deref for Handle {
+    type Target = Shared;
+    fn deref(&self) -> &Shared {
+        &self.0
+    }
+}
+
+pub(crate) fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+impl Handle {
+    pub fn record_error(&self, what: &str, path: Option<&Path>, message: impl Into<String>) {
+        let message = message.into();
+        warn!(what, path = ?path.map(Path::display), "{message}");
+        let mut errors = lock(&self.recent_errors);
+        if errors.len() >= 50 {
+            errors.pop_front();
+        }
+        errors.push_back(RecentError {
+            at: now_rfc3339(),
+            what: what.into(),
+            path: path.map(|p| p.display().to_string()),
+            message,
+        });
+    }
+
+    pub fn recent_errors(&self) -> Vec<RecentError> {
+        lock(&self.recent_errors).iter().rev().cloned().collect()
+    }
+
+    pub fn add_shot_character(&self, root: usize, seq: &str, shot: &str, character: &str) {
+        lock(&self.shot_characters)
+            .entry((root, seq.to_string(), shot.to_string()))
+            .or_default()
+            .insert(character.to_string());
+    }
+
+    pub fn shot_characters(&self, root: usize, seq: &str, shot: &str) -> BTreeSet<String> {
+        lock(&self.shot_characters)
+            .get(&(root, seq.to_string(), shot.to_string()))
+            .cloned()
+            .unwrap_or_default()
+    }
+
+    pub fn waiting_drops(&self) -> Vec<(PathBuf, String)> {
+        let mut v: Vec<_> = lock(&self.waiting)
+            .iter()
+            .map(|(p, c)| (p.clone(), c.clone()))
+            .collect();
+        v.sort();
+        v
+    }
+
+    pub fn api_address(&self) -> Option<SocketAddr> {
+        *lock(&self.api_address)
+    }
+
+    pub fn publish(&self, event: Event) {
+        // No receiver (shutting down) is fine.
+        let _ = self.events.send(event);
+    }
+
+    /// A character's model at `version` (the active one when `None`), loaded once and cached.
+    pub async fn model(
+        &self,
+        character: &str,
+        version: Option<u32>,
+    ) -> Result<Arc<LoadedModel>, ModelError> {
+        let version = match version {
+            Some(v) => v,
+            None => {
+                self.models
+                    .active(character)
+                    .await
+                    .map_err(ModelError::Store)?
+                    .ok_or_else(|| ModelError::NoModel(character.to_string()))?
+                    .version
+            }
+        };
+        if let Some(m) = lock(&self.model_cache).get(character)
+            && m.version == version
+        {
+            return Ok(m.clone());
+        }
+        let bundle = self
+            .models
+            .load(character, version)
+            .await
+            .map_err(ModelError::Store)?;
+        let sha256 = bundle.info.sha256.clone();
+        let model = tokio::task::spawn_blocking(move || engine::load(&bundle.bytes))
+            .await
+            .map_err(|e| ModelError::Load(e.to_string()))?
+            .map_err(|e| ModelError::Load(e.to_string()))?;
+        let loaded = Arc::new(LoadedModel {
+            version,
+            sha256,
+            model,
+        });
+        lock(&self.model_cache).insert(character.to_string(), loaded.clone());
+        Ok(loaded)
+    }
+
+    /// The character config of a configured character.
+    pub fn character(&self, name: &str) -> Option<&audio2rig_core::character::Character> {
+        self.config.characters.get(name)
+    }
+}
+
+/// A model version loaded for inference.
+pub struct LoadedModel {
+    pub version: u32,
+    /// The bundle's sha256: the model id in key files.
+    pub sha256: String,
+    pub model: engine::Model,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ModelError {
+    #[error("no model for {0} is active yet")]
+    NoModel(String),
+    #[error("{0}")]
+    Store(audio2rig_jobs::Error),
+    #[error("cannot load the model: {0}")]
+    Load(String),
+}
+
+pub fn now_rfc3339() -> String {
+    audio2rig_core::formats::publish::rfc3339_utc(SystemTime::now())
+}
+
+/// A started daemon.
+pub struct Daemon {
+    handle: Handle,
+    tasks: JoinSet<()>,
+    workers: JoinSet<()>,
+    _watcher: Option<FsWatcher>,
+}
+
+impl Daemon {
+    /// Opens the database, scans the roots, and starts every component.
+    pub async fn start(config: Config, options: DaemonOptions) -> anyhow::Result<Daemon> {
+        use anyhow::Context as _;
+        if let Some(dir) = config.database.parent() {
+            std::fs::create_dir_all(dir)
+                .with_context(|| format!("cannot create {}", dir.display()))?;
+        }
+        let db = Db::open(&config.database).await?;
+        let queue = Queue::new(
+            db.clone(),
+            QueueConfig {
+                lease: config.queue.lease,
+                concurrency: HashMap::from([(JobKind::TRAIN, 1)]),
+                default_retry: RetryPolicy::builder()
+                    .max_attempts(config.queue.max_attempts)
+                    .initial_interval(Duration::from_millis(500))
+                    .max_interval(Duration::from_secs(60))
+                    .build(),
+            },
+        );
+        let models = ModelStore::new(
+            db.clone(),
+            GateConfig {
+                skill_tolerance: config.training.gate_tolerance,
+            },
+        );
+        let shots = Shots::new(db.clone());
+        let (events, _) = broadcast::channel(1024);
+        let layouts = config.layouts();
+        let handle = Handle(Arc::new(Shared {
+            config,
+            options,
+            layouts,
+            db,
+            queue,
+            models,
+            shots,
+            metrics: Metrics::default(),
+            events,
+            shutdown: Shutdown::new(),
+            started_at: SystemTime::now(),
+            recent_errors: Mutex::new(VecDeque::new()),
+            shot_characters: Mutex::new(HashMap::new()),
+            model_cache: Mutex::new(HashMap::new()),
+            waiting: Mutex::new(HashMap::new()),
+            first_seen: Mutex::new(HashMap::new()),
+            api_address: Mutex::new(None),
+        }));
+        let h = &handle;
+        info!(
+            roots = ?h.config.roots,
+            database = %h.config.database.display(),
+            watcher = ?h.config.watcher,
+            "audio2rig daemon starting"
+        );
+
+        // Startup: expired leases first (a killed predecessor's jobs), then what is on disk.
+        match h.queue.reclaim_expired().await {
+            Ok(0) => {}
+            Ok(n) => info!(reclaimed = n, "reclaimed the jobs of a stopped daemon"),
+            Err(e) => warn!("cannot reclaim expired leases: {e}"),
+        }
+
+        let mut tasks = JoinSet::new();
+        let (drops_tx, drops_rx) = mpsc::unbounded_channel();
+        let (publish_tx, publish_rx) = mpsc::unbounded_channel();
+        let (fs_tx, fs_rx) = mpsc::channel(8192);
+
+        // Watch before the first scan, so nothing lands between the two unseen.
+        let watcher = FsWatcher::start(h.config.watcher, &h.config.roots, fs_tx)?;
+        info!(backend = ?h.config.watcher, "watching");
+
+        let publishes = ingest::Publishes::new(handle.clone()).await?;
+        let tracker = drops::Tracker::new(handle.clone()).await?;
+        let router = Router {
+            handle: handle.clone(),
+            drops: drops_tx,
+            publishes: publish_tx,
+        };
+        tasks.spawn(publishes.run(publish_rx));
+        tasks.spawn(tracker.run(drops_rx, handle.events.subscribe()));
+        tasks.spawn(scheduler::run(handle.clone(), handle.events.subscribe()));
+        // The first full scan, publishes before drops (a drop needs its shot's characters).
+        router.full_scan("startup").await;
+        tasks.spawn(router.run(fs_rx, watcher.overflow_flag()));
+
+        if h.config.api.enabled {
+            let listener = tokio::net::TcpListener::bind(h.config.api.address)
+                .await
+                .with_context(|| {
+                    format!(
+                        "cannot listen on {} (config api.address in {})",
+                        h.config.api.address,
+                        h.config.path.display()
+                    )
+                })?;
+            let address = listener.local_addr()?;
+            *lock(&h.api_address) = Some(address);
+            let file = h.config.api_address_file();
+            if let Err(e) = std::fs::write(&file, address.to_string()) {
+                warn!(file = %file.display(), "cannot record the API address: {e}");
+            }
+            info!(%address, "API listening");
+            println!("audio2rig daemon: API on http://{address}");
+            tasks.spawn(crate::api::serve(handle.clone(), listener));
+        }
+
+        let mut workers = JoinSet::new();
+        let shutdown = h.shutdown.token();
+        let w = &h.config.workers;
+        let infer = Worker::new(
+            h.queue.clone(),
+            InferHandler::new(handle.clone()),
+            WorkerConfig {
+                slots: w.infer,
+                kinds: vec![JobKind::INFER],
+                poll_interval: Duration::from_millis(500),
+            },
+        );
+        let ingest_worker = Worker::new(
+            h.queue.clone(),
+            IngestHandler::new(handle.clone()),
+            WorkerConfig {
+                slots: w.ingest,
+                kinds: vec![JobKind::INGEST],
+                poll_interval: Duration::from_millis(500),
+            },
+        );
+        for (name, run) in [
+            ("infer", tokio::spawn(infer.run(shutdown.clone()))),
+            ("ingest", tokio::spawn(ingest_worker.run(shutdown.clone()))),
+        ] {
+            workers.spawn(async move {
+                match run.await {
+                    Ok(Ok(())) => {}
+                    Ok(Err(e)) => error!(worker = name, "worker stopped: {e}"),
+                    Err(e) => error!(worker = name, "worker failed: {e}"),
+                }
+            });
+        }
+        if w.train > 0 {
+            let train = Worker::new(
+                h.queue.clone(),
+                TrainHandler::new(handle.clone()),
+                WorkerConfig {
+                    slots: 1,
+                    kinds: vec![JobKind::TRAIN],
+                    poll_interval: Duration::from_secs(1),
+                },
+            );
+            let run = tokio::spawn(train.run(shutdown.clone()));
+            workers.spawn(async move {
+                if let Ok(Err(e)) = run.await {
+                    error!(worker = "train", "worker stopped: {e}");
+                }
+            });
+        }
+
+        Ok(Daemon {
+            handle,
+            tasks,
+            workers,
+            _watcher: Some(watcher),
+        })
+    }
+
+    pub fn handle(&self) -> Handle {
+        self.handle.clone()
+    }
+
+    /// Stops: no new claims, running inference finishes, training is released; waits at most
+    /// `shutdown_timeout`.
+    pub async fn stop(mut self) {
+        let h = self.handle.clone();
+        h.shutdown.trigger();
+        self._watcher = None;
+        let timeout = h.config.shutdown_timeout;
+        let deadline = tokio::time::Instant::now() + timeout;
+        let drained = tokio::time::timeout_at(deadline, async {
+            while self.workers.join_next().await.is_some() {}
+        })
+        .await;
+        if drained.is_err() {
+            warn!(
+                ?timeout,
+                "jobs still running at the shutdown timeout; their leases expire and they run again at the next start"
+            );
+        }
+        let _ = tokio::time::timeout(Duration::from_secs(2), async {
+            while self.tasks.join_next().await.is_some() {}
+        })
+        .await;
+        self.tasks.abort_all();
+        if let Err(e) = h.db.checkpoint().await {
+            warn!("cannot checkpoint the database: {e}");
+        }
+        let _ = std::fs::remove_file(h.config.api_address_file());
+        h.db.close().await;
+        info!("audio2rig daemon stopped");
+    }
+}
+
+/// Runs the daemon until SIGINT or SIGTERM.
+pub async fn run(config: Config, options: DaemonOptions) -> anyhow::Result<()> {
+    let daemon = Daemon::start(config, options).await?;
+    let handle = daemon.handle();
+    tokio::select! {
+        signal = crate::shutdown::signal() => info!(signal, "shutting down"),
+        _ = handle.shutdown.wait() => info!("shutting down"),
+    }
+    daemon.stop().await;
+    Ok(())
+}
+
+/// Turns file system events and scans into work for the drop tracker and the publish intake.
+struct Router {
+    handle: Handle,
+    drops: mpsc::UnboundedSender<DropMsg>,
+    publishes: mpsc::UnboundedSender<PublishMsg>,
+}
+
+impl Router {
+    async fn run(
+        self,
+        mut events: mpsc::Receiver<FsEvent>,
+        overflow: Arc<std::sync::atomic::AtomicBool>,
+    ) {
+        let h = self.handle.clone();
+        let mut reconcile = tokio::time::interval(h.config.reconcile_interval);
+        reconcile.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+        reconcile.tick().await; // the startup scan just ran
+        let mut overflow_check = tokio::time::interval(Duration::from_millis(250));
+        loop {
+            tokio::select! {
+                _ = h.shutdown.wait() => return,
+                event = events.recv() => match event {
+                    None => return,
+                    Some(FsEvent::Changed(paths)) => {
+                        inc(&h.metrics.watch_events);
+                        for path in paths {
+                            self.route(&path).await;
+                        }
+                    }
+                    Some(FsEvent::Rescan) => {
+                        inc(&h.metrics.watch_overflows);
+                        self.full_scan("the watcher asked for a rescan").await;
+                    }
+                    Some(FsEvent::Error(e)) => h.record_error("watch", None, e.to_string()),
+                },
+                _ = overflow_check.tick() => {
+                    if overflow.swap(false, std::sync::atomic::Ordering::Relaxed) {
+                        inc(&h.metrics.watch_overflows);
+                        self.full_scan("events were lost (queue full)").await;
+                    }
+                }
+                _ = reconcile.tick() => self.full_scan("reconciliation").await,
+            }
+        }
+    }
+
+    async fn route(&self, path: &Path) {
+        match watch::classify(&self.handle.layouts, path) {
+            Some(Target::Drop { root, wav }) => {
+                let _ = self.drops.send(DropMsg::Touch(root, wav));
+            }
+            Some(Target::Publish { root, dir }) => {
+                let _ = self.publishes.send(PublishMsg::Seen(root, dir));
+            }
+            Some(Target::Folder { dir, .. }) => {
+                let layouts = self.handle.layouts.clone();
+                let found =
+                    tokio::task::spawn_blocking(move || watch::scan_folder(&layouts, &dir)).await;
+                for target in found.unwrap_or_default() {
+                    match target {
+                        Target::Drop { root, wav } => {
+                            let _ = self.drops.send(DropMsg::Touch(root, wav));
+                        }
+                        Target::Publish { root, dir } => {
+                            let _ = self.publishes.send(PublishMsg::Seen(root, dir));
+                        }
+                        Target::Folder { .. } => {}
+                    }
+                }
+            }
+            None => {}
+        }
+    }
+
+    /// Scans everything; the publishes are recorded before the drops are looked at.
+    async fn full_scan(&self, why: &str) {
+        let h = &self.handle;
+        inc(&h.metrics.scans);
+        let started = Instant::now();
+        let layouts = h.layouts.clone();
+        let scan = match tokio::task::spawn_blocking(move || watch::scan_all(&layouts)).await {
+            Ok(scan) => scan,
+            Err(e) => {
+                h.record_error("scan", None, format!("the scan failed: {e}"));
+                return;
+            }
+        };
+        let level_info = why != "reconciliation";
+        macro_rules! report {
+            ($($t:tt)*) => {
+                if level_info { info!($($t)*) } else { tracing::debug!($($t)*) }
+            };
+        }
+        report!(
+            why,
+            publishes = scan.publishes.len(),
+            drops = scan.drops.len(),
+            folders = scan.folders,
+            elapsed_ms = started.elapsed().as_millis() as u64,
+            "scanned the roots"
+        );
+        let (done_tx, done_rx) = tokio::sync::oneshot::channel();
+        let _ = self
+            .publishes
+            .send(PublishMsg::Scan(scan.publishes, Some(done_tx)));
+        // Wait (bounded) until the publishes are recorded, so the drops see their characters.
+        let _ = tokio::time::timeout(Duration::from_secs(60), done_rx).await;
+        let _ = self.drops.send(DropMsg::Scan(scan.drops));
+    }
+}

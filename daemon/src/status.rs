@@ -1,0 +1,397 @@
+//! The daemon's status: queue depth by kind and state, models per character, shots, drops waiting
+//! for a model, last errors. `GET /status` answers it as JSON; `audio2rig status` prints the same
+//! for a person (from the running daemon's API, or from the database when it is not running).
+
+use std::collections::BTreeMap;
+use std::io::{Read, Write};
+use std::net::{SocketAddr, TcpStream};
+use std::time::Duration;
+
+use audio2rig_jobs::{
+    Db, DbOptions, JobFilter, JobKind, JobState, ModelState, ModelStore, Queue, Shots,
+};
+use serde::{Deserialize, Serialize};
+
+use crate::config::Config;
+use crate::daemon::{Handle, RecentError};
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct StatusReport {
+    /// Present when the report comes from the running daemon.
+    pub daemon: Option<DaemonInfo>,
+    pub queue: QueueStatus,
+    pub models: Vec<CharacterModels>,
+    /// character -> shot status -> count.
+    pub shots: BTreeMap<String, BTreeMap<String, u64>>,
+    pub waiting_drops: Vec<WaitingDrop>,
+    pub last_errors: Vec<RecentError>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct DaemonInfo {
+    pub pid: u32,
+    pub started_at: String,
+    pub uptime_seconds: u64,
+    pub roots: Vec<String>,
+    pub watcher: String,
+    pub api: Option<String>,
+}
+
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct QueueStatus {
+    /// kind -> {pending, running} -> jobs.
+    pub depth: BTreeMap<String, BTreeMap<String, u64>>,
+    /// state -> jobs, every kind.
+    pub totals: BTreeMap<String, u64>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct CharacterModels {
+    pub character: String,
+    pub active_version: Option<u32>,
+    pub active_skill: Option<f64>,
+    pub latest_version: Option<u32>,
+    pub versions: usize,
+    pub rejected: usize,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct WaitingDrop {
+    pub wav: String,
+    pub character: String,
+}
+
+/// Builds the report from the database, plus the running daemon's memory when given.
+pub async fn build(
+    queue: &Queue,
+    models: &ModelStore,
+    shots: &Shots,
+    characters: impl Iterator<Item = &String>,
+    live: Option<&Handle>,
+) -> audio2rig_jobs::Result<StatusReport> {
+    let mut depth = BTreeMap::new();
+    for kind in [JobKind::INFER, JobKind::INGEST, JobKind::TRAIN] {
+        let mut by_state = BTreeMap::new();
+        for state in [JobState::Pending, JobState::Running] {
+            let n = queue
+                .list(&JobFilter {
+                    state: Some(state),
+                    kind: Some(kind.clone()),
+                    limit: 10_000_000,
+                })
+                .await?
+                .len();
+            by_state.insert(state.as_str().to_string(), n as u64);
+        }
+        depth.insert(kind.as_str().to_string(), by_state);
+    }
+    let totals = queue
+        .counts()
+        .await?
+        .into_iter()
+        .map(|(s, n)| (s.as_str().to_string(), n))
+        .collect();
+
+    let mut per_character: BTreeMap<String, CharacterModels> = characters
+        .map(|c| {
+            (
+                c.clone(),
+                CharacterModels {
+                    character: c.clone(),
+                    active_version: None,
+                    active_skill: None,
+                    latest_version: None,
+                    versions: 0,
+                    rejected: 0,
+                },
+            )
+        })
+        .collect();
+    for m in models.list(None).await? {
+        let entry = per_character
+            .entry(m.character.clone())
+            .or_insert_with(|| CharacterModels {
+                character: m.character.clone(),
+                active_version: None,
+                active_skill: None,
+                latest_version: None,
+                versions: 0,
+                rejected: 0,
+            });
+        entry.versions += 1;
+        entry.latest_version = Some(entry.latest_version.unwrap_or(0).max(m.version));
+        match m.state {
+            ModelState::Active => {
+                entry.active_version = Some(m.version);
+                entry.active_skill = m.metrics.skill.is_finite().then_some(m.metrics.skill);
+            }
+            ModelState::Rejected => entry.rejected += 1,
+            _ => {}
+        }
+    }
+
+    let mut shot_counts: BTreeMap<String, BTreeMap<String, u64>> = BTreeMap::new();
+    for s in shots.list(None, None).await? {
+        *shot_counts
+            .entry(s.character)
+            .or_default()
+            .entry(s.status.as_str().to_string())
+            .or_default() += 1;
+    }
+
+    let mut last_errors: Vec<RecentError> = live.map(|h| h.recent_errors()).unwrap_or_default();
+    for job in queue
+        .list(&JobFilter {
+            state: Some(JobState::Dead),
+            kind: None,
+            limit: 10,
+        })
+        .await?
+    {
+        last_errors.push(RecentError {
+            at: job
+                .finished_at
+                .unwrap_or(job.updated_at)
+                .format(&time::format_description::well_known::Rfc3339)
+                .unwrap_or_default(),
+            what: format!("{} job {}", job.kind, job.id),
+            path: job
+                .payload
+                .get("wav")
+                .or_else(|| job.payload.get("path"))
+                .and_then(|v| v.as_str())
+                .map(String::from),
+            message: job.last_error.unwrap_or_default(),
+        });
+    }
+    last_errors.truncate(20);
+
+    let daemon = live.map(|h| DaemonInfo {
+        pid: std::process::id(),
+        started_at: audio2rig_core::formats::publish::rfc3339_utc(h.started_at),
+        uptime_seconds: h.started_at.elapsed().map(|d| d.as_secs()).unwrap_or(0),
+        roots: h
+            .config
+            .roots
+            .iter()
+            .map(|r| r.display().to_string())
+            .collect(),
+        watcher: format!("{:?}", h.config.watcher),
+        api: h.api_address().map(|a| a.to_string()),
+    });
+    let waiting_drops = live
+        .map(|h| {
+            h.waiting_drops()
+                .into_iter()
+                .map(|(wav, character)| WaitingDrop {
+                    wav: wav.display().to_string(),
+                    character,
+                })
+                .collect()
+        })
+        .unwrap_or_default();
+    Ok(StatusReport {
+        daemon,
+        queue: QueueStatus { depth, totals },
+        models: per_character.into_values().collect(),
+        shots: shot_counts,
+        waiting_drops,
+        last_errors,
+    })
+}
+
+/// The running daemon's report.
+pub async fn of_daemon(h: &Handle) -> audio2rig_jobs::Result<StatusReport> {
+    build(
+        &h.queue,
+        &h.models,
+        &h.shots,
+        h.config.characters.keys(),
+        Some(h),
+    )
+    .await
+}
+
+/// For a person at a terminal.
+pub fn render(r: &StatusReport) -> String {
+    use std::fmt::Write as _;
+    let mut out = String::new();
+    match &r.daemon {
+        Some(d) => {
+            let _ = writeln!(
+                out,
+                "daemon: running (pid {}, up {}s), watching {} with {}{}",
+                d.pid,
+                d.uptime_seconds,
+                d.roots.join(", "),
+                d.watcher,
+                d.api
+                    .as_ref()
+                    .map(|a| format!(", API http://{a}"))
+                    .unwrap_or_default()
+            );
+        }
+        None => {
+            let _ = writeln!(
+                out,
+                "daemon: not running (this status is from the database)"
+            );
+        }
+    }
+    let _ = writeln!(out, "\nqueue          pending  running");
+    for (kind, states) in &r.queue.depth {
+        let _ = writeln!(
+            out,
+            "  {kind:<12} {:>7}  {:>7}",
+            states.get("pending").copied().unwrap_or(0),
+            states.get("running").copied().unwrap_or(0)
+        );
+    }
+    let totals: Vec<String> = r
+        .queue
+        .totals
+        .iter()
+        .map(|(s, n)| format!("{s} {n}"))
+        .collect();
+    let _ = writeln!(out, "  all jobs: {}", totals.join(", "));
+    let _ = writeln!(out, "\nmodels");
+    if r.models.is_empty() {
+        let _ = writeln!(out, "  (no characters)");
+    }
+    for m in &r.models {
+        let active = match (m.active_version, m.active_skill) {
+            (Some(v), Some(s)) => format!("v{v} active (skill {s:.3})"),
+            (Some(v), None) => format!("v{v} active"),
+            (None, _) => "no active model".into(),
+        };
+        let shots = r
+            .shots
+            .get(&m.character)
+            .map(|s| {
+                s.iter()
+                    .map(|(k, n)| format!("{n} {k}"))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            })
+            .unwrap_or_else(|| "no shots".into());
+        let _ = writeln!(
+            out,
+            "  {:<16} {active}; {} version(s), {} rejected; shots: {shots}",
+            m.character, m.versions, m.rejected
+        );
+    }
+    if !r.waiting_drops.is_empty() {
+        let _ = writeln!(
+            out,
+            "\ndrops waiting for a model: {}",
+            r.waiting_drops.len()
+        );
+        for w in r.waiting_drops.iter().take(10) {
+            let _ = writeln!(out, "  {} ({})", w.wav, w.character);
+        }
+    }
+    let _ = writeln!(out, "\nlast errors");
+    if r.last_errors.is_empty() {
+        let _ = writeln!(out, "  none");
+    }
+    for e in r.last_errors.iter().take(10) {
+        let _ = writeln!(
+            out,
+            "  {} {}{}: {}",
+            e.at,
+            e.what,
+            e.path.as_ref().map(|p| format!(" {p}")).unwrap_or_default(),
+            e.message
+        );
+    }
+    out
+}
+
+/// `audio2rig status`: asks the running daemon; when none answers, reads the database.
+pub fn print(config: &Config, json: bool) -> anyhow::Result<()> {
+    let address = std::fs::read_to_string(config.api_address_file())
+        .ok()
+        .and_then(|s| s.trim().parse::<SocketAddr>().ok())
+        .unwrap_or(config.api.address);
+    let report = match http_get(address, "/status", Duration::from_secs(3)) {
+        Ok((200, body)) => serde_json::from_str::<StatusReport>(&body)?,
+        _ => {
+            let rt = tokio::runtime::Builder::new_current_thread()
+                .enable_all()
+                .build()?;
+            rt.block_on(async {
+                let db = Db::open_with(
+                    &config.database,
+                    DbOptions {
+                        create_if_missing: false,
+                        ..DbOptions::default()
+                    },
+                )
+                .await?;
+                let queue = Queue::new(db.clone(), Default::default());
+                let models = ModelStore::new(db.clone(), Default::default());
+                let shots = Shots::new(db.clone());
+                let r = build(&queue, &models, &shots, config.characters.keys(), None).await;
+                db.close().await;
+                anyhow::Ok(r?)
+            })?
+        }
+    };
+    if json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        print!("{}", render(&report));
+    }
+    Ok(())
+}
+
+/// A minimal HTTP/1.1 GET over loopback (the status command's only request).
+pub fn http_get(
+    address: SocketAddr,
+    path: &str,
+    timeout: Duration,
+) -> std::io::Result<(u16, String)> {
+    let mut stream = TcpStream::connect_timeout(&address, timeout)?;
+    stream.set_read_timeout(Some(timeout))?;
+    stream.set_write_timeout(Some(timeout))?;
+    write!(
+        stream,
+        "GET {path} HTTP/1.1\r\nHost: {address}\r\nConnection: close\r\n\r\n"
+    )?;
+    let mut raw = Vec::new();
+    stream.read_to_end(&mut raw)?;
+    let text = String::from_utf8_lossy(&raw);
+    let (head, body) = text
+        .split_once("\r\n\r\n")
+        .ok_or_else(|| std::io::Error::other("not an HTTP response"))?;
+    let code = head
+        .split_whitespace()
+        .nth(1)
+        .and_then(|c| c.parse().ok())
+        .ok_or_else(|| std::io::Error::other("no status code"))?;
+    let chunked = head.lines().any(|l| {
+        l.to_ascii_lowercase()
+            .starts_with("transfer-encoding: chunked")
+    });
+    let body = if chunked {
+        dechunk(body)
+    } else {
+        body.to_string()
+    };
+    Ok((code, body))
+}
+
+fn dechunk(mut body: &str) -> String {
+    let mut out = String::new();
+    while let Some((size, rest)) = body.split_once("\r\n") {
+        let Ok(n) = usize::from_str_radix(size.trim(), 16) else {
+            break;
+        };
+        if n == 0 || rest.len() < n {
+            break;
+        }
+        out.push_str(&rest[..n]);
+        body = rest[n..].trim_start_matches("\r\n");
+    }
+    out
+}
