@@ -543,6 +543,27 @@ mod tests {
         assert!(parse_duration("10 parsecs").is_err());
     }
 
+    /// The documented example parses (with its example root and character file swapped in).
+    #[test]
+    fn the_example_config_is_valid() {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::create_dir(dir.path().join("show")).unwrap();
+        std::fs::create_dir(dir.path().join("characters")).unwrap();
+        std::fs::write(
+            dir.path().join("characters/shirley.toml"),
+            "name = \"shirley\"\nfps = 30.0\n",
+        )
+        .unwrap();
+        let text = include_str!("../config.example.toml")
+            .replace("/shows/arcadia/shots", "show");
+        let c = Config::from_toml(&text, &dir.path().join("daemon.toml")).unwrap();
+        assert_eq!(c.characters.len(), 2);
+        assert_eq!(c.characters["shirley"].fps, 30.0);
+        assert_eq!(c.training.nightly, Some((2, 30)));
+        assert_eq!(c.watcher, Watcher::Native);
+        assert_eq!(c.api.address.port(), 7450);
+    }
+
     #[test]
     fn errors_name_the_key_and_the_file() {
         let e = config("roots = [\"show\"]\n[watcher]\nbackend = \"inotify\"\n")

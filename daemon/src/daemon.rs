@@ -355,7 +355,7 @@ impl Daemon {
             WorkerConfig {
                 slots: w.infer,
                 kinds: vec![JobKind::INFER],
-                poll_interval: Duration::from_millis(500),
+                poll_interval: Duration::from_secs(2),
             },
         );
         let ingest_worker = Worker::new(
@@ -364,7 +364,7 @@ impl Daemon {
             WorkerConfig {
                 slots: w.ingest,
                 kinds: vec![JobKind::INGEST],
-                poll_interval: Duration::from_millis(500),
+                poll_interval: Duration::from_secs(2),
             },
         );
         for (name, run) in [
@@ -386,7 +386,7 @@ impl Daemon {
                 WorkerConfig {
                     slots: 1,
                     kinds: vec![JobKind::TRAIN],
-                    poll_interval: Duration::from_secs(1),
+                    poll_interval: Duration::from_secs(2),
                 },
             );
             let run = tokio::spawn(train.run(shutdown.clone()));
