@@ -1,14 +1,14 @@
 """The real DCC round trip, in Blender (the `bpy` module, headless): key files the Rust side
 writes are pulled onto custom properties and shape keys, and Blender's own F-curve evaluation is
-compared with the Rust Hermite evaluation of the same file (`audio2rig keys sample`); an
-animation keyed in Blender is published by the hook and read by the Rust side."""
+compared with the Rust Hermite evaluation of the same file (`audio2rig keys sample`); takes keyed
+in Blender and published by the hook are read by the Rust side."""
 
 from __future__ import annotations
 
 import json
 import math
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 import pytest
 
@@ -154,7 +154,7 @@ def test_pull_onto_a_new_layer_keeps_the_base_action(fresh: Any):
     assert obj.animation_data.nla_tracks[0].strips[0].action == base
 
 
-# --- keyed in Blender, published by the hook, read by the Rust side ---------------------------
+# --- keyed in Blender, published by the hook, trained and inferred by the Rust side -------------
 
 
 def key_a_take(seed: int, seconds: float, fps: int) -> tuple[Any, Any]:
@@ -168,11 +168,11 @@ def key_a_take(seed: int, seconds: float, fps: int) -> tuple[Any, Any]:
     face = face_mesh("bob:FgBlendShape", ["mouth_funnel_dl"])
     block = face.data.shape_keys.key_blocks["mouth_funnel_dl"]
     syllable = 0.4  # seconds per envelope period
-    rng = (seed * 7919) % 97 / 97
+    phase = (seed * 7919) % 97 / 97
     for i in range(int(seconds / syllable)):
         peak = 1 + round((i * syllable + syllable / 4) * fps)
         rest = 1 + round(i * syllable * fps)
-        for frame, open_ in ((rest, 0.0), (peak, 0.6 + 0.4 * math.sin(i + rng * 6))):
+        for frame, open_ in ((rest, 0.0), (peak, 0.6 + 0.4 * math.sin(i + phase * 6))):
             obj["jaw_ctrl.translateY"] = open_
             obj.keyframe_insert('["jaw_ctrl.translateY"]', frame=frame)
             block.value = 0.8 * open_
@@ -183,42 +183,51 @@ def key_a_take(seed: int, seconds: float, fps: int) -> tuple[Any, Any]:
     return obj, face
 
 
+CHANNELS = ["jaw_ctrl.translateY", "brow_ctrl.raise", "FgBlendShape.mouth_funnel_dl"]
+
+
+def publish_takes(
+    layout: Layout, tmp: Path, shots: Sequence[str], seconds: float
+) -> list[publish.PublishResult]:
+    """A take per shot keyed in Blender (character bob, 24 fps, frames from 1) with its WAV,
+    published by the hook."""
+    published = []
+    for i, shot in enumerate(shots):
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        key_a_take(i, seconds, 24)
+        wav = write_wav(tmp / f"{shot}.wav", seconds + 0.1, tone=180 + 20 * i)
+        bpy.context.scene[AUDIO_PROP] = str(wav)
+        bpy.context.scene[AUDIO_START_PROP] = 1.0
+        published.append(
+            publish.publish(
+                BlenderScene(),
+                layout,
+                PublishOptions("sq010", shot, "bob", {"happy": 1.0}, namespace="bob"),
+            )
+        )
+    return published
+
+
 def test_keyed_in_blender_published_and_read_by_the_rust_side(
     fresh: Any, tmp_path: Path, capsys: Any
 ):
     layout = Layout(str(tmp_path / "show"))
-    folders = []
-    for i, shot in enumerate(("sh010", "sh020", "sh030")):
-        bpy.ops.wm.read_factory_settings(use_empty=True)
-        seconds = 6.0
-        key_a_take(i, seconds, 24)
-        wav = write_wav(tmp_path / f"{shot}.wav", seconds + 0.1, tone=180 + 20 * i)
-        bpy.context.scene[AUDIO_PROP] = str(wav)
-        bpy.context.scene[AUDIO_START_PROP] = 1.0
-        result = publish.publish(
-            BlenderScene(),
-            layout,
-            PublishOptions("sq010", shot, "bob", {"happy": 1.0}, namespace="bob"),
-        )
+    published = publish_takes(layout, tmp_path, ("sh010", "sh020", "sh030"), seconds=6.0)
+    for result in published:
         # Blender's auto-clamped handles sit at one third: its curves are exactly Hermite.
         assert result.capture.warnings == []
         anim = result.capture.anim
-        assert [c.name for c in anim.channels] == [
-            "jaw_ctrl.translateY",
-            "brow_ctrl.raise",
-            "FgBlendShape.mouth_funnel_dl",
-        ]
+        assert [c.name for c in anim.channels] == CHANNELS
         for c in anim.channels:
             dev = max(
                 abs(evaluate(c.keys, anim.start_frame + j) - s) for j, s in enumerate(c.samples)
             )
             assert dev < TOLERANCE, (c.name, dev)
-        folders.append(result.folder)
-
-    # The Rust side reads the three publishes: fits its baselines on two, scores the third.
-    # (Until `audio2rig train`/`infer` exist, the eval harness is its consumer of publishes.)
+    # PENDING: `audio2rig train`/`infer` are not committed yet; until then the eval harness is the
+    # Rust side's consumer of these publishes (fits its baselines on two, scores the third).
+    folders = [r.folder for r in published]
     out = run_audio2rig("eval", "--train", folders[0], folders[1], "--test", folders[2], "--json")
     report = json.loads(out.stdout)
+    assert report["channels"] == CHANNELS
     with capsys.disabled():
-        print(f"\n[blender] eval on a Blender-keyed publish: {json.dumps(report)[:300]}")
-    assert report
+        print(f"\n[blender] eval read {report['frames']} frames of a Blender-keyed publish")
