@@ -301,7 +301,7 @@ async fn preview_inner(
                 settings: &settings,
                 audio_sha256: &sha,
                 model: ModelRef {
-                    id: loaded.sha256.clone(),
+                    id: loaded.id.clone(),
                     version: loaded.version,
                 },
             },

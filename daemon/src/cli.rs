@@ -156,7 +156,10 @@ fn run_daemon(config: &std::path::Path, device: audio2rig_core::device::DeviceCh
             .build()?;
         let result = rt.block_on(crate::daemon::run(
             config,
-            crate::daemon::DaemonOptions { local_offset },
+            crate::daemon::DaemonOptions {
+                local_offset,
+                device,
+            },
         ));
         // Training abandoned at shutdown runs on a blocking thread: do not wait for it.
         rt.shutdown_timeout(std::time::Duration::from_secs(1));

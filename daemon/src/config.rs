@@ -554,8 +554,7 @@ mod tests {
             "name = \"shirley\"\nfps = 30.0\n",
         )
         .unwrap();
-        let text = include_str!("../config.example.toml")
-            .replace("/shows/arcadia/shots", "show");
+        let text = include_str!("../config.example.toml").replace("/shows/arcadia/shots", "show");
         let c = Config::from_toml(&text, &dir.path().join("daemon.toml")).unwrap();
         assert_eq!(c.characters.len(), 2);
         assert_eq!(c.characters["shirley"].fps, 30.0);

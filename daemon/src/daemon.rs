@@ -59,12 +59,15 @@ pub struct RecentError {
 pub struct DaemonOptions {
     /// The local time zone's offset, read before any thread starts (the nightly schedule).
     pub local_offset: time::UtcOffset,
+    /// Where the networks run (`--device`).
+    pub device: audio2rig_core::device::DeviceChoice,
 }
 
 impl Default for DaemonOptions {
     fn default() -> Self {
         DaemonOptions {
             local_offset: time::UtcOffset::UTC,
+            device: audio2rig_core::device::DeviceChoice::Cpu,
         }
     }
 }
@@ -188,14 +191,14 @@ impl Handle {
             .load(character, version)
             .await
             .map_err(ModelError::Store)?;
-        let sha256 = bundle.info.sha256.clone();
-        let model = tokio::task::spawn_blocking(move || engine::load(&bundle.bytes))
+        let device = self.options.device;
+        let model = tokio::task::spawn_blocking(move || engine::load(&bundle.bytes, device))
             .await
             .map_err(|e| ModelError::Load(e.to_string()))?
             .map_err(|e| ModelError::Load(e.to_string()))?;
         let loaded = Arc::new(LoadedModel {
             version,
-            sha256,
+            id: model.id().to_string(),
             model,
         });
         lock(&self.model_cache).insert(character.to_string(), loaded.clone());
@@ -211,8 +214,8 @@ impl Handle {
 /// A model version loaded for inference.
 pub struct LoadedModel {
     pub version: u32,
-    /// The bundle's sha256: the model id in key files.
-    pub sha256: String,
+    /// The model's content id (key files name it).
+    pub id: String,
     pub model: engine::Model,
 }
 

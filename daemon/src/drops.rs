@@ -147,10 +147,16 @@ impl Tracker {
     ) {
         let h = self.handle.clone();
         let settle = h.config.settle;
-        let every = (settle / 4).clamp(Duration::from_millis(25), Duration::from_millis(500));
-        let mut tick = tokio::time::interval(every);
-        tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+        // Besides the deadlines, a slow look at the pending files in case their events are lost.
+        let every = (settle / 2).clamp(Duration::from_millis(25), Duration::from_secs(1));
         loop {
+            // The earliest moment a pending drop can count: it is checked then, not a tick later.
+            let next = self
+                .pending
+                .values()
+                .map(|p| p.stable_since + if p.failed_once { settle * 2 } else { settle })
+                .min()
+                .map(|t| t.min(Instant::now() + every));
             tokio::select! {
                 _ = h.shutdown.wait() => return,
                 msg = rx.recv() => match msg {
@@ -170,7 +176,9 @@ impl Tracker {
                     Err(broadcast::error::RecvError::Lagged(_)) => {}
                     Err(broadcast::error::RecvError::Closed) => return,
                 },
-                _ = tick.tick(), if !self.pending.is_empty() => self.check().await,
+                _ = tokio::time::sleep_until(next.unwrap_or_else(Instant::now).into()), if next.is_some() => {
+                    self.check().await
+                }
             }
         }
     }
@@ -271,7 +279,8 @@ impl Tracker {
         if ready.is_empty() {
             return;
         }
-        let read = tokio::task::spawn_blocking(move || {
+        let paths: Vec<PathBuf> = ready.iter().map(|(w, _)| w.clone()).collect();
+        let read = match tokio::task::spawn_blocking(move || {
             ready
                 .into_iter()
                 .map(|(wav, sig)| {
@@ -281,7 +290,20 @@ impl Tracker {
                 .collect::<Vec<_>>()
         })
         .await
-        .unwrap_or_default();
+        {
+            Ok(read) => read,
+            Err(e) => {
+                // Look again after another settle time.
+                self.handle
+                    .record_error("drop", None, format!("reading drops failed: {e}"));
+                for wav in paths {
+                    if let Some(p) = self.pending.get_mut(&wav) {
+                        p.stable_since = Instant::now();
+                    }
+                }
+                return;
+            }
+        };
         for (wav, result) in read {
             match result {
                 Read::Changed => {
@@ -772,7 +794,7 @@ fn infer_blocking(
             settings: &p.settings,
             audio_sha256: &p.wav_sha256,
             model: ModelRef {
-                id: loaded.sha256.clone(),
+                id: loaded.id.clone(),
                 version: loaded.version,
             },
         },

@@ -17,6 +17,7 @@ use audio2rig_core::audio::{Audio, MelConfig, MelExtractor, frame_windows};
 use audio2rig_core::character::Character;
 use audio2rig_core::curve::Reduction;
 use audio2rig_core::dataset::{Take, moving_channels};
+use audio2rig_core::device::DeviceChoice;
 use audio2rig_core::formats::keys::{AudioRef, KeyChannel, KeyFile, ModelRef};
 use audio2rig_core::formats::settings::Settings;
 use audio2rig_core::synthetic::gaussian_smooth;
@@ -43,12 +44,16 @@ pub struct TrainRequest<'a> {
     pub character: &'a Character,
     /// Every current take of the character (superseded versions already left out).
     pub takes: &'a [Take],
+    /// sha256 of each take's publish.json (same order), for the bundle's manifest.
+    pub publish_sha256: &'a [String],
     /// The active model's bundle: fine-tune from it (incremental retraining); `None` trains from
     /// scratch (the first model, the nightly full retrain).
     pub parent: Option<&'a [u8]>,
     /// `quick`, `normal` or `full` (config `training.effort`), and an optional step count.
     pub effort: &'a str,
     pub steps: Option<u32>,
+    /// Where the networks run.
+    pub device: DeviceChoice,
     /// Set when the daemon shuts down: training stops at its next check.
     pub cancel: &'a AtomicBool,
 }
@@ -145,9 +150,17 @@ pub fn train(req: &TrainRequest<'_>) -> Result<Trained> {
 #[derive(Debug)]
 pub struct Model {
     linear: Linear,
+    id: String,
 }
 
-pub fn load(bytes: &[u8]) -> Result<Model> {
+impl Model {
+    /// The model's content id (key files name it).
+    pub fn id(&self) -> &str {
+        &self.id
+    }
+}
+
+pub fn load(bytes: &[u8], _device: DeviceChoice) -> Result<Model> {
     let linear: Linear =
         serde_json::from_slice(bytes).map_err(|e| EngineError::Bundle(e.to_string()))?;
     if linear.format != ENGINE {
@@ -156,7 +169,12 @@ pub fn load(bytes: &[u8]) -> Result<Model> {
             linear.format
         )));
     }
-    Ok(Model { linear })
+    let id = format!(
+        "{}-{}",
+        linear.character,
+        &audio2rig_core::formats::sha256_bytes(bytes)[..16]
+    );
+    Ok(Model { linear, id })
 }
 
 /// What to key.

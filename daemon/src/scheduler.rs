@@ -300,21 +300,30 @@ async fn train(h: Handle, ctx: JobContext, p: TrainPayload) -> Result<serde_json
         let parent_bytes = parent.as_ref().map(|b| b.bytes.clone());
         let effort = h.config.training.effort.clone();
         let steps = h.config.training.steps;
+        let device = h.options.device;
         tokio::task::spawn_blocking(move || {
             let mut takes = Vec::new();
+            let mut publish_sha256 = Vec::new();
             let mut failed = Vec::new();
             for s in &shots {
                 let dir = std::path::PathBuf::from(&s.path);
-                let loaded = audio2rig_core::formats::publish::read(&dir.join("publish.json"))
-                    .and_then(|publish| takes::load(&Found { dir, publish }));
+                let marker = dir.join("publish.json");
+                let loaded = audio2rig_core::formats::publish::read(&marker)
+                    .and_then(|publish| takes::load(&Found { dir, publish }))
+                    .and_then(|t| Ok((t, audio2rig_core::formats::sha256_file(&marker)?)));
                 match loaded {
-                    Ok(t) => takes.push(t),
+                    Ok((t, sha)) => {
+                        takes.push(t);
+                        publish_sha256.push(sha);
+                    }
                     Err(e) => failed.push((s.clone(), e.to_string())),
                 }
             }
             let trained = engine::train(&TrainRequest {
                 character: &character,
                 takes: &takes,
+                publish_sha256: &publish_sha256,
+                device,
                 parent: parent_bytes.as_deref(),
                 effort: &effort,
                 steps,
