@@ -150,14 +150,15 @@ def test_concurrent_publishers_get_different_versions(tmp_path: Path):
     layout = Layout(str(tmp_path / "show"))
     folders: list[str] = []
     errors: list[BaseException] = []
+    scenes = [scene(tmp_path) for _ in range(4)]  # built first: they share one WAV
 
-    def run() -> None:
+    def run(s: MemoryScene) -> None:
         try:
-            folders.append(publish.publish(scene(tmp_path), layout, opts()).folder)
+            folders.append(publish.publish(s, layout, opts()).folder)
         except BaseException as e:  # pragma: no cover - reported below
             errors.append(e)
 
-    threads = [threading.Thread(target=run) for _ in range(4)]
+    threads = [threading.Thread(target=run, args=(s,)) for s in scenes]
     for t in threads:
         t.start()
     for t in threads:
