@@ -56,6 +56,10 @@ pub struct Publishes {
     waiting: HashMap<PathBuf, Waiting>,
 }
 
+/// The reason an unconfigured character's publish is invalid (such shots are validated again
+/// once the character is configured).
+const NOT_CONFIGURED: &str = "is not in the daemon's config [characters]";
+
 /// How long a publish whose files do not match its publish.json is re-checked before it is
 /// recorded as invalid.
 const MISMATCH_PATIENCE: Duration = Duration::from_secs(600);
@@ -66,15 +70,21 @@ impl Publishes {
         let mut known = HashMap::new();
         for shot in shots {
             let path = PathBuf::from(&shot.path);
+            // Every complete publish says who is animated in the shot, valid or not.
             if let Some(root) = handle
                 .layouts
                 .iter()
                 .position(|l| path.starts_with(&l.root))
-                && shot.status != ShotStatus::Invalid
             {
                 handle.add_shot_character(root, &shot.seq, &shot.shot, &shot.character);
             }
-            if shot.status != ShotStatus::Seen {
+            let revalidate = shot.status == ShotStatus::Invalid
+                && shot
+                    .status_detail
+                    .as_deref()
+                    .is_some_and(|d| d.contains(NOT_CONFIGURED))
+                && handle.character(&shot.character).is_some();
+            if shot.status != ShotStatus::Seen && !revalidate {
                 known.insert(path, shot.content_sha256);
             }
         }
@@ -201,7 +211,20 @@ impl Publishes {
             // An older version arriving after a newer one: recorded, never trained on.
             return;
         }
-        if shot.status != ShotStatus::Seen {
+        let revalidate = shot.status == ShotStatus::Invalid
+            && change == ShotChange::Unchanged
+            && shot
+                .status_detail
+                .as_deref()
+                .is_some_and(|d| d.contains(NOT_CONFIGURED))
+            && h.character(&shot.character).is_some();
+        if revalidate {
+            // The character has been added to the config since: validate it again.
+            if let Err(e) = h.shots.set_status(shot.id, ShotStatus::Seen, None).await {
+                h.record_error("publish", Some(&dir), format!("cannot record: {e}"));
+                return;
+            }
+        } else if shot.status != ShotStatus::Seen {
             return;
         }
         let payload = IngestPayload {
@@ -216,7 +239,11 @@ impl Publishes {
             JobKind::INGEST,
             serde_json::to_value(&payload).unwrap_or_default(),
         )
-        .idempotency_key(format!("ingest:{}:{hash}", dir.display()));
+        .idempotency_key(format!(
+            "ingest:{}:{hash}{}",
+            dir.display(),
+            if revalidate { ":configured" } else { "" }
+        ));
         match h.queue.enqueue(job).await {
             Ok(e) if e.created => debug!(job = %e.id, dir = %dir.display(), "ingest enqueued"),
             Ok(_) => {}
@@ -373,8 +400,7 @@ fn validate(
     let p = publish::read(&marker).map_err(|e| e.to_string())?;
     let Some(character) = character else {
         return Err(format!(
-            "the character {:?} is not in the daemon's config [characters]; its shots are not \
-             trained on",
+            "the character {:?} {NOT_CONFIGURED}; its shots are not trained on",
             p.character
         ));
     };

@@ -410,6 +410,25 @@ mod tests {
     }
 
     #[test]
+    fn inotify_limits_say_which_sysctl_to_raise() {
+        let p = Path::new("/show");
+        let e = WatchError::from_notify(p, notify::Error::new(notify::ErrorKind::MaxFilesWatch));
+        assert!(matches!(e, WatchError::TooManyWatches { .. }));
+        assert!(e.to_string().contains("fs.inotify.max_user_watches"), "{e}");
+        let e =
+            WatchError::from_notify(p, notify::Error::io(std::io::Error::from_raw_os_error(28)));
+        assert!(matches!(e, WatchError::TooManyWatches { .. }), "{e}");
+        let e =
+            WatchError::from_notify(p, notify::Error::io(std::io::Error::from_raw_os_error(24)));
+        assert!(
+            e.to_string().contains("fs.inotify.max_user_instances"),
+            "{e}"
+        );
+        let e = WatchError::from_notify(p, notify::Error::path_not_found());
+        assert!(matches!(e, WatchError::Notify { .. }));
+    }
+
+    #[test]
     fn scans_follow_the_patterns() {
         let dir = tempfile::tempdir().unwrap();
         let root = dir.path().to_path_buf();

@@ -138,3 +138,42 @@ fn a_wav_written_slowly_is_keyed_once_after_it_is_complete() {
     );
     assert!(!show.error_path("sq010", "sh010", "slow").exists());
 }
+
+/// A drop before the character has any model waits (its error file says it is automatic) and is
+/// keyed as soon as the first model is active; with regenerate_on_new_model, a new model version
+/// keys it again.
+#[test]
+fn a_drop_waits_for_the_first_model_and_is_regenerated_by_the_next() {
+    let config = audio2rig_tests::daemon::quick_config("").replace(
+        "[api]",
+        "[results]\nregenerate_on_new_model = true\n\n[api]",
+    );
+    let show = Show::with_config(&config);
+    show.publish("sq010", "sh010", 1, 6.0);
+    let d = DaemonProc::start(&show.config);
+    show.drop_wav("sq010", "sh010", "early", 3, 3.0);
+    let err = show.error_path("sq010", "sh010", "early");
+    let long = Duration::from_secs(120);
+    wait_for("early.error.json (waiting)", long, Some(&d), || {
+        err.exists()
+    });
+    let report: serde_json::Value = serde_json::from_slice(&std::fs::read(&err).unwrap()).unwrap();
+    assert_eq!(report["retry"], "automatic", "{report}");
+    let (_, status) = d.get("/status");
+    assert!(status.contains("early.wav"), "listed as waiting: {status}");
+
+    // The second shot makes the first model: the drop is keyed, its error file removed.
+    show.publish("sq010", "sh020", 2, 6.0);
+    let out = show.keys_path("sq010", "sh010", "early");
+    wait_for("early.keys.json", long, Some(&d), || out.exists());
+    wait_for("the stale error file removed", long, Some(&d), || {
+        !err.exists()
+    });
+    assert_eq!(keys::read(&out).unwrap().model.version, 1);
+
+    // A new model version keys it again.
+    show.publish("sq010", "sh030", 3, 6.0);
+    wait_for("early keyed with model v2", long, Some(&d), || {
+        keys::read(&out).is_ok_and(|k| k.model.version == 2)
+    });
+}
