@@ -238,53 +238,6 @@ fn until(now: time::OffsetDateTime, hour: u8, minute: u8) -> Option<Duration> {
     ))
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn the_nightly_time_is_today_or_tomorrow() {
-        let at = |h, m| {
-            time::OffsetDateTime::UNIX_EPOCH
-                .replace_time(time::Time::from_hms(h, m, 0).unwrap())
-                .to_offset(time::UtcOffset::from_hms(2, 0, 0).unwrap())
-        };
-        // 01:00 UTC is 03:00 at +02:00: 02:30 local is 23.5 h away, 03:30 half an hour.
-        let now = at(1, 0);
-        assert_eq!(
-            until(now, 2, 30),
-            Some(Duration::from_secs(23 * 3600 + 1800))
-        );
-        assert_eq!(until(now, 3, 30), Some(Duration::from_secs(1800)));
-        assert_eq!(until(now, 3, 0), Some(Duration::from_secs(24 * 3600)));
-    }
-
-    #[test]
-    fn the_data_hash_ignores_order_and_sees_content() {
-        let shot = |path: &str, sha: &str| Shot {
-            id: 1,
-            path: path.into(),
-            character: "sam".into(),
-            seq: "sq".into(),
-            shot: "sh".into(),
-            publish_version: 1,
-            files: Default::default(),
-            content_sha256: sha.into(),
-            status: ShotStatus::Ingested,
-            status_detail: None,
-            first_seen_at: time::OffsetDateTime::UNIX_EPOCH,
-            updated_at: time::OffsetDateTime::UNIX_EPOCH,
-        };
-        let a = [shot("/a", "1"), shot("/b", "2")];
-        let b = [shot("/b", "2"), shot("/a", "1")];
-        assert_eq!(data_hash(&a), data_hash(&b));
-        assert_ne!(
-            data_hash(&a),
-            data_hash(&[shot("/a", "1"), shot("/b", "3")])
-        );
-    }
-}
-
 /// Runs training jobs.
 pub struct TrainHandler {
     handle: Handle,
@@ -484,4 +437,51 @@ async fn train(h: Handle, ctx: JobContext, p: TrainPayload) -> Result<serde_json
         "trained"
     );
     Ok(result)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_nightly_time_is_today_or_tomorrow() {
+        let at = |h, m| {
+            time::OffsetDateTime::UNIX_EPOCH
+                .replace_time(time::Time::from_hms(h, m, 0).unwrap())
+                .to_offset(time::UtcOffset::from_hms(2, 0, 0).unwrap())
+        };
+        // 01:00 UTC is 03:00 at +02:00: 02:30 local is 23.5 h away, 03:30 half an hour.
+        let now = at(1, 0);
+        assert_eq!(
+            until(now, 2, 30),
+            Some(Duration::from_secs(23 * 3600 + 1800))
+        );
+        assert_eq!(until(now, 3, 30), Some(Duration::from_secs(1800)));
+        assert_eq!(until(now, 3, 0), Some(Duration::from_secs(24 * 3600)));
+    }
+
+    #[test]
+    fn the_data_hash_ignores_order_and_sees_content() {
+        let shot = |path: &str, sha: &str| Shot {
+            id: 1,
+            path: path.into(),
+            character: "sam".into(),
+            seq: "sq".into(),
+            shot: "sh".into(),
+            publish_version: 1,
+            files: Default::default(),
+            content_sha256: sha.into(),
+            status: ShotStatus::Ingested,
+            status_detail: None,
+            first_seen_at: time::OffsetDateTime::UNIX_EPOCH,
+            updated_at: time::OffsetDateTime::UNIX_EPOCH,
+        };
+        let a = [shot("/a", "1"), shot("/b", "2")];
+        let b = [shot("/b", "2"), shot("/a", "1")];
+        assert_eq!(data_hash(&a), data_hash(&b));
+        assert_ne!(
+            data_hash(&a),
+            data_hash(&[shot("/a", "1"), shot("/b", "3")])
+        );
+    }
 }
