@@ -115,3 +115,26 @@ fn api_previews_refuses_outside_paths_and_serves_metrics() {
         "{text}"
     );
 }
+
+/// A bad config stops the daemon at once with an error naming the file and the key.
+#[test]
+fn a_bad_config_names_the_key_and_the_file() {
+    let show = Show::with_config(
+        &audio2rig_tests::daemon::quick_config("")
+            .replace("backend = \"native\"", "backend = \"inotify\""),
+    );
+    let out = audio2rig_tests::run(&["daemon", "--config", show.config.to_str().unwrap()]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("watcher.backend") && err.contains("daemon.toml"),
+        "{err}"
+    );
+    let show = Show::with_config("roots = [\"show\"]\n[api]\naddress = \"0.0.0.0:7450\"\n");
+    let out = audio2rig_tests::run(&["daemon", "--config", show.config.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("api.address"),
+        "{err}"
+    );
+}
