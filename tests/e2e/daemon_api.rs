@@ -138,3 +138,48 @@ fn a_bad_config_names_the_key_and_the_file() {
         "{err}"
     );
 }
+
+/// `--log-json` writes JSON lines, and every job logs inside a `job` span with its id, kind, shot
+/// and character.
+#[test]
+fn json_logs_carry_a_span_per_job() {
+    let show = Show::new();
+    show.publish("sq010", "sh010", 1, 6.0);
+    show.publish("sq010", "sh020", 2, 6.0);
+    let d = DaemonProc::start_with(&show.config, &["--log-json"]);
+    wait_for("a first model", Duration::from_secs(180), Some(&d), || {
+        models(&d, "sam").0.is_some()
+    });
+    show.drop_wav("sq010", "sh010", "logged", 5, 2.0);
+    let out = show.keys_path("sq010", "sh010", "logged");
+    wait_for(
+        "logged.keys.json",
+        Duration::from_secs(60),
+        Some(&d),
+        || out.exists(),
+    );
+    std::thread::sleep(Duration::from_millis(300));
+    let log = d.log();
+    let events: Vec<serde_json::Value> = log
+        .lines()
+        .filter(|l| l.starts_with('{'))
+        .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("{e}: {l}")))
+        .collect();
+    assert!(!events.is_empty(), "{log}");
+    let written = events
+        .iter()
+        .find(|e| e["fields"]["message"] == "key file written")
+        .unwrap_or_else(|| panic!("no key-file event in\n{log}"));
+    let span = &written["span"];
+    assert_eq!(span["name"], "job", "{written}");
+    assert_eq!(span["kind"], "infer");
+    assert_eq!(span["shot"], "sq010/sh010");
+    assert_eq!(span["character"], "sam");
+    assert!(span["id"].is_string() || span["id"].is_number(), "{span}");
+    assert!(
+        events
+            .iter()
+            .any(|e| e["span"]["name"] == "job" && e["span"]["kind"] == "train"),
+        "the training job's span"
+    );
+}

@@ -196,7 +196,13 @@ pub struct DaemonProc {
 impl DaemonProc {
     /// Starts `audio2rig daemon --config <config>` and waits for its API line.
     pub fn start(config: &Path) -> DaemonProc {
+        Self::start_with(config, &[])
+    }
+
+    /// As [`DaemonProc::start`], with more arguments (`--log-json`, `-v`).
+    pub fn start_with(config: &Path, args: &[&str]) -> DaemonProc {
         let mut child = Command::new(crate::binary())
+            .args(args)
             .args(["daemon", "--config"])
             .arg(config)
             .env("RUST_LOG", "info,audio2rig_daemon=debug")
