@@ -5,13 +5,16 @@
 pub mod audio;
 pub mod baseline;
 pub mod character;
+pub mod controls;
 pub mod curve;
 pub mod dataset;
 pub mod device;
 pub mod error;
 pub mod eval;
 pub mod formats;
+pub mod infer;
 pub mod metrics;
+pub mod nets;
 pub mod plot;
 pub mod synthetic;
 

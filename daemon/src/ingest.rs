@@ -436,9 +436,11 @@ fn validate(
         notes.push("no audio: trains the pose model only".to_string());
     }
     if (take.fps - character.fps).abs() > 1e-6 {
-        notes.push(format!(
-            "animated at {} fps, the character's config says {}",
-            take.fps, character.fps
+        // A character's networks run at one frame rate: a mix of rates cannot be trained.
+        return Err(format!(
+            "animated at {} fps, but the character's config says {} fps; publish it at {} fps \
+             or change the character's fps",
+            take.fps, character.fps, character.fps
         ));
     }
     if !unmatched.is_empty() {

@@ -1,0 +1,105 @@
+//! Network speed: per-step costs (micro mode, `NETS_BENCH=micro`).
+use std::time::Instant;
+
+use audio2rig_core::nets::audio::{AudioNet, KeyNet};
+use audio2rig_core::nets::config::TrainConfig;
+use tch::nn::OptimizerConfig;
+use tch::{Device, Kind, Tensor, nn};
+
+fn micro() {
+    let threads: i32 = std::env::var("THREADS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(2);
+    tch::set_num_threads(threads);
+    println!("threads {}", tch::get_num_threads());
+    let cfg = TrainConfig::default();
+    let vs = nn::VarStore::new(Device::Cpu);
+    let net = AudioNet::new(&vs.root(), 80, 32, &cfg.audio);
+    let mut opt = nn::Adam::default().build(&vs, 1e-3).unwrap();
+    let x = Tensor::randn([16, 96 * 4, 80], (Kind::Float, Device::Cpu));
+    for (name, train) in [("fwd", false), ("fwd+bwd", true)] {
+        for i in 0..4 {
+            let t = Instant::now();
+            let y = net.forward(&x, train);
+            if train {
+                opt.backward_step(&y.square().mean(Kind::Float));
+            }
+            if i > 0 {
+                println!("audionet {name}: {:.1} ms", t.elapsed().as_secs_f64() * 1e3);
+            }
+        }
+    }
+    // Parts
+    let enc = &net.encoder;
+    let t = Instant::now();
+    for _ in 0..3 {
+        let _ = tch::no_grad(|| enc.forward(&x, false));
+    }
+    println!(
+        "encoder fwd: {:.1} ms",
+        t.elapsed().as_secs_f64() * 1e3 / 3.0
+    );
+    let gru = nn::gru(
+        vs.root() / "g2",
+        128,
+        128,
+        nn::RNNConfig {
+            bidirectional: true,
+            batch_first: true,
+            ..Default::default()
+        },
+    );
+    let h = Tensor::randn([16, 96, 128], (Kind::Float, Device::Cpu));
+    use tch::nn::RNN;
+    let t = Instant::now();
+    for _ in 0..3 {
+        let _ = tch::no_grad(|| gru.seq(&h));
+    }
+    println!("gru fwd: {:.1} ms", t.elapsed().as_secs_f64() * 1e3 / 3.0);
+    let h2 = h.set_requires_grad(true);
+    let t = Instant::now();
+    for _ in 0..3 {
+        let (o, _) = gru.seq(&h2);
+        o.sum(Kind::Float).backward();
+    }
+    println!(
+        "gru fwd+bwd: {:.1} ms",
+        t.elapsed().as_secs_f64() * 1e3 / 3.0
+    );
+    let conv = nn::conv1d(
+        vs.root() / "c",
+        80,
+        64,
+        5,
+        nn::ConvConfig {
+            padding: 2,
+            ..Default::default()
+        },
+    );
+    let xc = Tensor::randn([16, 80, 384], (Kind::Float, Device::Cpu)).set_requires_grad(true);
+    let t = Instant::now();
+    for _ in 0..3 {
+        let o = xc.apply(&conv);
+        o.sum(Kind::Float).backward();
+    }
+    println!(
+        "conv0 fwd+bwd: {:.1} ms",
+        t.elapsed().as_secs_f64() * 1e3 / 3.0
+    );
+    let kvs = nn::VarStore::new(Device::Cpu);
+    let k = KeyNet::new(&kvs.root(), 80, 26, &cfg.keys);
+    let t = Instant::now();
+    for _ in 0..3 {
+        let y = k.forward(&x, true);
+        y.sum(Kind::Float).backward();
+    }
+    println!(
+        "keynet fwd+bwd: {:.1} ms",
+        t.elapsed().as_secs_f64() * 1e3 / 3.0
+    );
+}
+
+fn main() {
+    micro();
+}

@@ -1,0 +1,309 @@
+//! The artist's controls, as pure functions over dense curves and key frames: emotion over time,
+//! key density, value and tangent filters, the animation rate (on 1s, 2s, 4s), Gaussian smoothing
+//! per part and stepped keys. Inference ([`crate::infer`]) chains them; each is tested on its own.
+
+use crate::character::Part;
+use crate::curve::Key;
+use crate::formats::settings::{EmotionSpec, Settings, TangentFilter, ValueFilter};
+use crate::{Error, Result};
+
+/// The decoder's condition at every frame `start_frame + i` (`i < frames`): the emotion weights
+/// in the character's emotion order, each clamped to 0..1. Constant weights give the same vector
+/// everywhere; emotion keys interpolate linearly between them and hold outside (a mood change
+/// inside a shot). No emotion is all zeros (neutral). An emotion the character does not have is
+/// an error naming the ones it has.
+pub fn emotion_conditions(
+    spec: Option<&EmotionSpec>,
+    emotions: &[String],
+    start_frame: i64,
+    frames: usize,
+) -> Result<Vec<Vec<f32>>> {
+    let Some(spec) = spec else {
+        return Ok(vec![vec![0.0; emotions.len()]; frames]);
+    };
+    let names: Vec<&String> = match spec {
+        EmotionSpec::Constant(w) => w.keys().collect(),
+        EmotionSpec::Keys(keys) => keys.iter().flat_map(|k| k.weights.keys()).collect(),
+    };
+    if let Some(unknown) = names.iter().find(|n| !emotions.contains(n)) {
+        return Err(Error::Invalid(format!(
+            "emotion {unknown:?} is not one of the character's emotions ({})",
+            emotions.join(", ")
+        )));
+    }
+    let vector = |frame: f64| -> Vec<f32> {
+        let w = spec.at(frame);
+        emotions
+            .iter()
+            .map(|e| w.get(e).copied().unwrap_or(0.0).clamp(0.0, 1.0) as f32)
+            .collect()
+    };
+    if let EmotionSpec::Constant(_) = spec {
+        return Ok(vec![vector(start_frame as f64); frames]);
+    }
+    Ok((0..frames)
+        .map(|i| vector((start_frame + i as i64) as f64))
+        .collect())
+}
+
+/// Gaussian smoothing sigma (frames) for a part: the settings' override, else the character's.
+pub fn smooth_sigma(part: Option<&Part>, part_name: &str, settings: &Settings) -> f64 {
+    settings
+        .smooth
+        .get(part_name)
+        .copied()
+        .unwrap_or_else(|| part.map_or(0.0, |p| p.smooth))
+}
+
+/// Gaussian smoothing with sigma in frames (edges renormalised); sigma 0 returns the input.
+pub fn gaussian_smooth(values: &[f64], sigma: f64) -> Vec<f64> {
+    crate::synthetic::gaussian_smooth(values, sigma)
+}
+
+/// The value filter applied to every sample of a dense curve.
+pub fn filter_values(values: &mut [f64], filter: Option<&ValueFilter>) {
+    if let Some(f) = filter {
+        for v in values {
+            *v = f.apply(*v);
+        }
+    }
+}
+
+/// Key frames (indices) from a key probability curve: local maxima at or above `threshold`,
+/// strongest first, each at least `min_spacing` frames from every accepted one; the first and
+/// last frame are always keys (and win over a peak too close to them).
+pub fn pick_keys(prob: &[f32], threshold: f64, min_spacing: usize) -> Vec<usize> {
+    let n = prob.len();
+    if n == 0 {
+        return Vec::new();
+    }
+    let mut keys = vec![0];
+    if n > 1 {
+        keys.push(n - 1);
+    }
+    let mut candidates: Vec<usize> = (1..n.saturating_sub(1))
+        .filter(|&t| {
+            f64::from(prob[t]) >= threshold && prob[t] >= prob[t - 1] && prob[t] > prob[t + 1]
+        })
+        .collect();
+    candidates.sort_by(|&a, &b| prob[b].total_cmp(&prob[a]).then(a.cmp(&b)));
+    let spacing = min_spacing.max(1);
+    for t in candidates {
+        if keys.iter().all(|&k| k.abs_diff(t) >= spacing) {
+            keys.push(t);
+        }
+    }
+    keys.sort_unstable();
+    keys
+}
+
+/// The threshold whose keys over all channels number closest to `target` (bisection: the count
+/// falls as the threshold rises).
+pub fn threshold_for_count(probs: &[Vec<f32>], target: f64, min_spacing: usize) -> f64 {
+    let count = |thr: f64| -> usize {
+        probs
+            .iter()
+            .map(|p| pick_keys(p, thr, min_spacing).len())
+            .sum()
+    };
+    let (mut lo, mut hi) = (0.0f64, 1.0f64);
+    let mut best = (f64::INFINITY, 0.5);
+    for _ in 0..30 {
+        let mid = 0.5 * (lo + hi);
+        let c = count(mid) as f64;
+        if (c - target).abs() < best.0 {
+            best = ((c - target).abs(), mid);
+        }
+        if c > target {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    best.1
+}
+
+/// Key frames for a key density: the calibrated threshold gives density 1; density `d` picks the
+/// threshold that gives `d` times as many keys on this take.
+pub fn density_threshold(
+    probs: &[Vec<f32>],
+    base_threshold: f64,
+    density: f64,
+    min_spacing: usize,
+) -> f64 {
+    if (density - 1.0).abs() < 1e-9 {
+        return base_threshold;
+    }
+    let base: usize = probs
+        .iter()
+        .map(|p| pick_keys(p, base_threshold, min_spacing).len())
+        .sum();
+    threshold_for_count(probs, base as f64 * density, min_spacing)
+}
+
+/// Animate on `rate`s: every key frame snaps to the nearest multiple of `rate` (from the first
+/// frame; the last key to the last multiple inside the take), duplicates merged.
+pub fn snap_to_rate(frames: &[usize], rate: u32, len: usize) -> Vec<usize> {
+    let rate = rate.max(1) as usize;
+    if rate == 1 || len == 0 {
+        return frames.to_vec();
+    }
+    let last = (len - 1) / rate * rate;
+    let mut out: Vec<usize> = frames
+        .iter()
+        .map(|&f| ((f + rate / 2) / rate * rate).min(last))
+        .collect();
+    out.sort_unstable();
+    out.dedup();
+    out
+}
+
+/// Stepped keys (2D): keys at least `hold` frames apart (earlier keys win), each holding its value
+/// until the next: flat tangents, and a holding key on the frame before the next key, so the
+/// curve read at whole frames is a staircase.
+pub fn stepped(frames: &[usize], hold: u32, len: usize) -> Vec<usize> {
+    let hold = hold.max(1) as usize;
+    let mut kept: Vec<usize> = Vec::new();
+    for &f in frames {
+        if kept.last().is_none_or(|&k| f >= k + hold) && f < len {
+            kept.push(f);
+        }
+    }
+    kept
+}
+
+/// Slopes a key can get.
+pub enum Slopes<'a> {
+    /// Per-frame in and out slopes (value units per frame), e.g. KeyNet's.
+    PerFrame {
+        inn: &'a [f64],
+        out: &'a [f64],
+    },
+    /// The dense curve's central difference limited by the key secants (Fritsch-Carlson).
+    Clamped,
+    Flat,
+    /// The secants to the neighbouring keys (a broken tangent: linear interpolation).
+    Linear,
+}
+
+impl<'a> Slopes<'a> {
+    /// The slopes for a tangent filter: `Model` uses the per-frame slopes given, when any.
+    pub fn for_filter(
+        filter: TangentFilter,
+        per_frame: Option<(&'a [f64], &'a [f64])>,
+    ) -> Slopes<'a> {
+        match (filter, per_frame) {
+            (TangentFilter::Model, Some((inn, out))) => Slopes::PerFrame { inn, out },
+            (TangentFilter::Model, None) | (TangentFilter::Clamped, _) => Slopes::Clamped,
+            (TangentFilter::Flat, _) => Slopes::Flat,
+            (TangentFilter::Linear, _) => Slopes::Linear,
+        }
+    }
+}
+
+/// Keys at the given frame indices (sorted, unique) with values from the dense curve.
+pub fn keys_at(dense: &[f64], frames: &[usize], start_frame: i64, slopes: &Slopes) -> Vec<Key> {
+    let n = dense.len();
+    let secant = |a: usize, b: usize| (dense[b] - dense[a]) / (b - a) as f64;
+    frames
+        .iter()
+        .enumerate()
+        .filter(|(_, f)| **f < n)
+        .map(|(k, &i)| {
+            let before = (k > 0).then(|| secant(frames[k - 1], i));
+            let after = (k + 1 < frames.len()).then(|| secant(i, frames[k + 1]));
+            let (inn, out) = match slopes {
+                Slopes::PerFrame { inn, out } => (inn[i], out[i]),
+                Slopes::Flat => (0.0, 0.0),
+                Slopes::Linear => {
+                    let b = before.unwrap_or(0.0);
+                    let a = after.unwrap_or(0.0);
+                    (
+                        if k > 0 { b } else { a },
+                        if k + 1 < frames.len() { a } else { b },
+                    )
+                }
+                Slopes::Clamped => {
+                    let d = match (i, n) {
+                        (_, 1) => 0.0,
+                        (0, _) => dense[1] - dense[0],
+                        (i, n) if i == n - 1 => dense[i] - dense[i - 1],
+                        (i, _) => (dense[i + 1] - dense[i - 1]) / 2.0,
+                    };
+                    let s = match (before, after) {
+                        (Some(s0), Some(s1)) => limit_slope(d, &[s0, s1]),
+                        (Some(s), None) | (None, Some(s)) => limit_slope(d, &[s]),
+                        (None, None) => 0.0,
+                    };
+                    (s, s)
+                }
+            };
+            Key {
+                frame: (start_frame + i as i64) as f64,
+                value: dense[i],
+                in_slope: inn,
+                out_slope: out,
+            }
+        })
+        .collect()
+}
+
+/// Stepped keys at the given (already spaced) frames: flat tangents and a holding key on the
+/// frame before each next key.
+pub fn stepped_keys(dense: &[f64], frames: &[usize], start_frame: i64) -> Vec<Key> {
+    let mut keys = Vec::with_capacity(frames.len() * 2);
+    for (k, &i) in frames.iter().enumerate() {
+        if i >= dense.len() {
+            continue;
+        }
+        keys.push(Key::smooth((start_frame + i as i64) as f64, dense[i], 0.0));
+        if let Some(&next) = frames.get(k + 1)
+            && next > i + 1
+        {
+            keys.push(Key::smooth(
+                (start_frame + next as i64 - 1) as f64,
+                dense[i],
+                0.0,
+            ));
+        }
+    }
+    keys
+}
+
+/// 0 where the secants differ in sign or one is flat; else the derivative clipped to
+/// [0, 3 x the smaller secant] with their sign (no overshoot).
+fn limit_slope(derivative: f64, secants: &[f64]) -> f64 {
+    let sign = secants[0].signum();
+    if secants.iter().any(|&s| s == 0.0 || s.signum() != sign) {
+        return 0.0;
+    }
+    let smallest = secants
+        .iter()
+        .map(|s| s.abs())
+        .fold(f64::INFINITY, f64::min);
+    (derivative * sign).clamp(0.0, 3.0 * smallest) * sign
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn peaks_respect_threshold_and_spacing_and_keep_the_ends() {
+        let p = [0.1, 0.9, 0.2, 0.8, 0.85, 0.1, 0.3, 0.1, 0.1];
+        // 0.85 at 4 beats 0.8 at 3 (too close); 0.9 at 1 is too close to the first frame.
+        assert_eq!(pick_keys(&p, 0.5, 2), vec![0, 4, 8]);
+        assert_eq!(pick_keys(&p, 0.25, 2), vec![0, 4, 6, 8]);
+        assert_eq!(pick_keys(&[0.5], 0.1, 2), vec![0]);
+        assert!(pick_keys(&[], 0.1, 2).is_empty());
+    }
+
+    #[test]
+    fn clamped_slopes_do_not_overshoot() {
+        let dense: Vec<f64> = (0..11).map(|i| (i as f64 / 10.0).powi(2)).collect();
+        let keys = keys_at(&dense, &[0, 5, 10], 0, &Slopes::Clamped);
+        let curve = crate::curve::sample(&keys, 0.0, 11);
+        assert!(curve.iter().all(|&v| (-1e-12..=1.0 + 1e-12).contains(&v)));
+        assert_eq!(keys[1].value, 0.25);
+    }
+}

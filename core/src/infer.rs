@@ -1,0 +1,322 @@
+//! Inference: a model bundle and 16 kHz audio -> dense decoded curves, key probabilities and
+//! slopes per part -> sparse keys through the artist's controls ([`crate::controls`]).
+//!
+//! Keys land where KeyNet puts them (peak picking at the threshold calibrated on the validation
+//! take, scaled by the key density), take their values from the decoded curve and their slopes
+//! from KeyNet or from the decoded curve (whichever rebuilt the decoded curve better on the
+//! validation take, recorded in the bundle), so that the Hermite curve through them follows the
+//! decoded animation.
+
+use tch::{Device, Kind, Tensor};
+
+use crate::controls::{self, Slopes};
+use crate::formats::keys::KeyChannel;
+use crate::formats::settings::{Settings, TangentFilter};
+use crate::nets::bundle::{Bundle, BundleHeader, PartHeader, PartNets, SlopeSource};
+use crate::nets::data::{self, INFER_CHUNK, INFER_OVERLAP};
+use crate::nets::features::{self, FeatureNorm};
+use crate::{Error, Result};
+
+/// A loaded model, ready to infer.
+pub struct Model {
+    pub header: BundleHeader,
+    parts: Vec<PartNets>,
+    device: Device,
+}
+
+/// One part's dense outputs on a take, in raw value units.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct PartDense {
+    pub part: String,
+    pub channels: Vec<String>,
+    /// `[channel][frame]` decoded values.
+    pub values: Vec<Vec<f64>>,
+    /// `[channel][frame]` KeyNet's key probability.
+    pub key_prob: Vec<Vec<f32>>,
+    /// `[channel][frame]` KeyNet's in and out slopes (value units per frame).
+    pub in_slope: Vec<Vec<f64>>,
+    pub out_slope: Vec<Vec<f64>>,
+}
+
+/// What to infer.
+#[derive(Debug, Clone, Default)]
+pub struct InferOptions {
+    /// The shot frame the audio starts at (the first key frame).
+    pub start_frame: i64,
+    /// Frames to animate; default: the audio's duration at the model's frame rate.
+    pub frames: Option<usize>,
+    pub settings: Settings,
+    /// Also write the channels that never move in training, as one key at their constant.
+    pub constants: bool,
+    /// Where the key frames come from (KeyNet unless asked otherwise).
+    pub keying: Keying,
+}
+
+/// Where key frames come from.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum Keying {
+    /// KeyNet's peaks (the model's own keys).
+    #[default]
+    KeyNet,
+    /// The reduction rule on the decoded dense curve (what a dense tool would give: the
+    /// comparison KeyNet is measured against).
+    Reduction,
+    /// A key on every frame: the decoded curve itself (baking).
+    EveryFrame,
+}
+
+impl Model {
+    pub fn new(bundle: &Bundle, device: Device) -> Result<Self> {
+        let parts = (0..bundle.header.parts.len())
+            .map(|i| bundle.part_nets(i, device))
+            .collect::<Result<Vec<_>>>()?;
+        for p in &bundle.header.parts {
+            if !p.has_audio_net || !p.has_key_net {
+                return Err(Error::Invalid(format!(
+                    "model {}: part {:?} has no audio networks (it was trained on data without \
+                     audio), so it cannot animate from a WAV",
+                    bundle.header.id, p.name
+                )));
+            }
+        }
+        Ok(Model {
+            header: bundle.header.clone(),
+            parts,
+            device,
+        })
+    }
+
+    /// The frame count of `samples` of 16 kHz audio at the model's frame rate.
+    pub fn frames_for(&self, samples: usize) -> usize {
+        (samples as f64 / f64::from(crate::audio::TARGET_RATE) * self.header.fps).floor() as usize
+    }
+
+    /// Normalised sub-frame features `[frames * rate, bands]` of 16 kHz mono audio.
+    pub fn features(&self, audio: &[f32], frames: usize) -> Result<Tensor> {
+        features_tensor(
+            &self.header.features,
+            audio,
+            self.header.fps,
+            frames,
+            self.device,
+        )
+    }
+
+    /// Dense outputs of every part for the given features and per-frame emotion condition.
+    pub fn dense(&self, features: &Tensor, frames: usize, cond: &[Vec<f32>]) -> Vec<PartDense> {
+        let cond = cond_tensor(cond, self.header.character.emotions.len(), self.device);
+        self.parts
+            .iter()
+            .zip(&self.header.parts)
+            .map(|(nets, header)| {
+                part_dense(
+                    nets,
+                    header,
+                    features,
+                    frames,
+                    &cond,
+                    self.header.features.rate,
+                )
+            })
+            .collect()
+    }
+
+    /// Keys for every animated channel of 16 kHz mono `audio` with the settings' controls.
+    pub fn infer(&self, audio: &[f32], opts: &InferOptions) -> Result<Vec<KeyChannel>> {
+        opts.settings.validate()?;
+        let frames = opts.frames.unwrap_or_else(|| self.frames_for(audio.len()));
+        if frames == 0 {
+            return Err(Error::Invalid(
+                "the audio is shorter than one animation frame".into(),
+            ));
+        }
+        let _guard = tch::no_grad_guard();
+        let features = self.features(audio, frames)?;
+        let cond = controls::emotion_conditions(
+            opts.settings.emotion.as_ref(),
+            &self.header.character.emotions,
+            opts.start_frame,
+            frames,
+        )?;
+        let dense = self.dense(&features, frames, &cond);
+        let mut out = Vec::new();
+        for (d, header) in dense.iter().zip(&self.header.parts) {
+            let part = self
+                .header
+                .character
+                .parts
+                .iter()
+                .find(|p| p.name == d.part);
+            out.extend(part_keys(
+                d,
+                header,
+                part,
+                &opts.settings,
+                opts.start_frame,
+                self.header.config.keys.min_spacing,
+                opts.keying,
+            ));
+        }
+        if opts.constants {
+            let constants = self
+                .header
+                .parts
+                .iter()
+                .map(|p| (&p.name, &p.constants))
+                .chain(
+                    self.header
+                        .skipped_parts
+                        .iter()
+                        .map(|p| (&p.name, &p.constants)),
+                );
+            for (part, values) in constants {
+                for (name, &v) in values {
+                    out.push(KeyChannel {
+                        name: name.clone(),
+                        part: part.clone(),
+                        keys: vec![crate::curve::Key::smooth(opts.start_frame as f64, v, 0.0)],
+                    });
+                }
+            }
+        }
+        Ok(out)
+    }
+}
+
+/// Features of audio as the networks read them.
+pub fn features_tensor(
+    norm: &FeatureNorm,
+    audio: &[f32],
+    fps: f64,
+    frames: usize,
+    device: Device,
+) -> Result<Tensor> {
+    let mel = features::log_mel(audio)?;
+    let mut f = features::subframe_mel(&mel, fps, frames, 0.0, norm.rate, norm.floor);
+    norm.apply(&mut f);
+    Ok(Tensor::from_slice(&f)
+        .view([(frames * norm.rate) as i64, norm.bands as i64])
+        .to_device(device))
+}
+
+/// `[frames][emotions]` -> a `[frames, emotions]` tensor.
+pub fn cond_tensor(cond: &[Vec<f32>], emotions: usize, device: Device) -> Tensor {
+    let flat: Vec<f32> = cond.iter().flatten().copied().collect();
+    Tensor::from_slice(&flat)
+        .view([cond.len() as i64, emotions as i64])
+        .to_device(device)
+}
+
+/// A part's dense outputs (no gradients).
+pub fn part_dense(
+    nets: &PartNets,
+    header: &PartHeader,
+    features: &Tensor,
+    frames: usize,
+    cond: &Tensor,
+    rate: usize,
+) -> PartDense {
+    let _guard = tch::no_grad_guard();
+    let z = data::chunked(features, frames, rate, INFER_CHUNK, INFER_OVERLAP, &|x| {
+        nets.audio.forward(x, false)
+    });
+    let values = nets.cvae.decode(&z, cond);
+    let k = data::chunked(features, frames, rate, INFER_CHUNK, INFER_OVERLAP, &|x| {
+        nets.keys.forward(x, false)
+    });
+    let prob = k.select(2, 0).sigmoid();
+    let denorm = |cols: Vec<Vec<f64>>, shift: bool| -> Vec<Vec<f64>> {
+        cols.into_iter()
+            .enumerate()
+            .map(|(c, col)| {
+                col.into_iter()
+                    .map(|v| v * header.std[c] + if shift { header.mean[c] } else { 0.0 })
+                    .collect()
+            })
+            .collect()
+    };
+    let key_prob = data::columns(&prob)
+        .into_iter()
+        .map(|c| c.into_iter().map(|v| v as f32).collect())
+        .collect();
+    PartDense {
+        part: header.name.clone(),
+        channels: header.channels.clone(),
+        values: denorm(data::columns(&values.to_kind(Kind::Float)), true),
+        key_prob,
+        in_slope: denorm(data::columns(&k.select(2, 1)), false),
+        out_slope: denorm(data::columns(&k.select(2, 2)), false),
+    }
+}
+
+/// A part's keys through the controls: smoothing, value filter, KeyNet keys at the density's
+/// threshold, the animation rate, then tangents (or stepped keys).
+pub fn part_keys(
+    dense: &PartDense,
+    header: &PartHeader,
+    part: Option<&crate::character::Part>,
+    settings: &Settings,
+    start_frame: i64,
+    min_spacing: usize,
+    keying: Keying,
+) -> Vec<KeyChannel> {
+    let sigma = controls::smooth_sigma(part, &dense.part, settings);
+    let filters = settings.filters.clone().unwrap_or_default();
+    let threshold = controls::density_threshold(
+        &dense.key_prob,
+        header.key_threshold,
+        settings.key_density.unwrap_or(1.0),
+        min_spacing,
+    );
+    let tangent = filters.tangent.unwrap_or(match header.slopes {
+        SlopeSource::Keynet => TangentFilter::Model,
+        SlopeSource::Decoded => TangentFilter::Clamped,
+    });
+    dense
+        .channels
+        .iter()
+        .enumerate()
+        .map(|(c, name)| {
+            let mut values = controls::gaussian_smooth(&dense.values[c], sigma);
+            controls::filter_values(&mut values, filters.value.as_ref());
+            let n = values.len();
+            let mut frames = match keying {
+                Keying::KeyNet => controls::pick_keys(&dense.key_prob[c], threshold, min_spacing),
+                Keying::EveryFrame => (0..n).collect(),
+                Keying::Reduction => crate::curve::Reduction::default()
+                    .reduce(&values, 0.0)
+                    .iter()
+                    .map(|k| k.frame as usize)
+                    .collect(),
+            };
+            if let Some(rate) = filters.rate {
+                frames = controls::snap_to_rate(&frames, rate, n);
+            }
+            let keys = match settings.stepped {
+                Some(hold) => {
+                    let frames = controls::stepped(&frames, hold, n);
+                    controls::stepped_keys(&values, &frames, start_frame)
+                }
+                None if keying == Keying::Reduction && filters.rate.is_none_or(|r| r <= 1) => {
+                    crate::curve::Reduction::default().reduce(&values, start_frame as f64)
+                }
+                None => {
+                    let tangent = match keying {
+                        Keying::KeyNet => tangent,
+                        _ => filters.tangent.unwrap_or(TangentFilter::Clamped),
+                    };
+                    let slopes = Slopes::for_filter(
+                        tangent,
+                        Some((&dense.in_slope[c], &dense.out_slope[c])),
+                    );
+                    controls::keys_at(&values, &frames, start_frame, &slopes)
+                }
+            };
+            KeyChannel {
+                name: name.clone(),
+                part: dense.part.clone(),
+                keys,
+            }
+        })
+        .collect()
+}

@@ -1,0 +1,458 @@
+//! The model bundle: one self-describing file holding, for every trained face part of a character,
+//! the three networks' weights with everything needed to use them (channel lists, normalisation,
+//! hyper-parameters, calibrated key threshold), plus the training manifest, validation metrics and
+//! lineage (parent model).
+//!
+//! Layout (little-endian):
+//! ```text
+//! magic  "A2RMODEL"              8 bytes
+//! format version                 u32 (1)
+//! header length                  u64, then the header as JSON (BundleHeader)
+//! blob count                     u32, then per blob: u64 length + bytes (libtorch VarStore streams,
+//!                                three per trained part: C-VAE, AudioNet, KeyNet; empty = absent)
+//! sha256 of everything above     32 bytes
+//! ```
+//! The queue stores the same bytes as an opaque SQLite blob ([`Bundle::to_bytes`]).
+
+use std::collections::BTreeMap;
+use std::io::Cursor;
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+use tch::{Device, nn};
+
+use super::audio::{AudioNet, KeyNet};
+use super::config::TrainConfig;
+use super::cvae::Cvae;
+use super::features::FeatureNorm;
+use crate::character::Character;
+use crate::metrics::Scores;
+use crate::{Error, Result};
+
+pub const MAGIC: &[u8; 8] = b"A2RMODEL";
+pub const FORMAT: &str = "audio2rig-model";
+/// Version of the bundle layout and header.
+pub const FORMAT_VERSION: u32 = 1;
+
+/// A trained model: the header and the weights.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Bundle {
+    pub header: BundleHeader,
+    /// Three VarStore streams per entry of `header.parts`, in that order (C-VAE, AudioNet,
+    /// KeyNet); an empty blob is a network that was not trained (no audio in the data).
+    pub blobs: Vec<Vec<u8>>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct BundleHeader {
+    pub format: String,
+    pub format_version: u32,
+    /// Content id: the character and a hash of the weights and header.
+    pub id: String,
+    /// 1 for a model trained from scratch, the parent's + 1 for incremental training.
+    pub version: u32,
+    pub parent: Option<ParentRef>,
+    pub created_at: String,
+    pub character: Character,
+    pub config: TrainConfig,
+    /// Frame rate the model was trained at (the character's).
+    pub fps: f64,
+    pub features: FeatureNorm,
+    pub parts: Vec<PartHeader>,
+    /// Parts of the character that were not trained, and why (no moving channel in the data).
+    pub skipped_parts: Vec<SkippedPart>,
+    /// The shot versions it learned from.
+    pub manifest: Vec<ManifestEntry>,
+    pub training: TrainingSummary,
+}
+
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ParentRef {
+    pub id: String,
+    pub version: u32,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ManifestEntry {
+    /// `seq/shot/character/vNNN`.
+    pub name: String,
+    /// sha256 of the version's publish.json (which itself hashes every file of the version).
+    pub publish_sha256: String,
+    pub frames: usize,
+    pub emotion: BTreeMap<String, f64>,
+    /// Whether this take chose the early stopping and the key threshold.
+    pub validation: bool,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SkippedPart {
+    pub name: String,
+    pub reason: String,
+    /// The part's channels that are in the data, each with its constant value.
+    pub constants: BTreeMap<String, f64>,
+}
+
+/// Where the keys' slopes come from by default.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SlopeSource {
+    /// KeyNet's predicted in/out slopes.
+    Keynet,
+    /// The decoded curve's central difference, limited like Fritsch-Carlson by the key secants.
+    Decoded,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PartHeader {
+    pub name: String,
+    /// The channels the part animates (moving in training), in network order.
+    pub channels: Vec<String>,
+    /// Per-channel training mean and standard deviation (values are normalised by them).
+    pub mean: Vec<f64>,
+    pub std: Vec<f64>,
+    /// The part's channels that never move in training, with their constant value.
+    pub constants: BTreeMap<String, f64>,
+    pub has_audio_net: bool,
+    pub has_key_net: bool,
+    /// Peak-picking threshold on KeyNet's key probability, calibrated on the validation take so
+    /// that the key count matches the truth's.
+    pub key_threshold: f64,
+    pub slopes: SlopeSource,
+    pub metrics: PartMetrics,
+}
+
+/// The metrics of [`Scores`], in a form the header can read back.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Summary {
+    pub skill: f64,
+    pub mae: f64,
+    pub corr: f64,
+    pub vel_mae: f64,
+    pub jitter_ratio: f64,
+    pub key_count_ratio: f64,
+    pub key_f1: f64,
+}
+
+impl From<&Scores> for Summary {
+    fn from(s: &Scores) -> Self {
+        Summary {
+            skill: s.skill,
+            mae: s.mae,
+            corr: s.corr,
+            vel_mae: s.vel_mae,
+            jitter_ratio: s.jitter_ratio,
+            key_count_ratio: s.key_count_ratio,
+            key_f1: s.key_f1,
+        }
+    }
+}
+
+/// Validation metrics of one part, on the validation take.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct PartMetrics {
+    pub validation_take: String,
+    /// Skill of the C-VAE rebuilding the validation poses (decoder of the encoder's mean).
+    pub cvae_recon_skill: f64,
+    /// AudioNet through the decoder, dense, keyed by the reduction rule.
+    pub dense: Option<Summary>,
+    /// The key file's curves: KeyNet's keys, decoded values, the chosen slopes.
+    pub keys: Option<Summary>,
+    /// Skill of the key curves against the dense decoded curve, per slope source.
+    pub rebuild_skill_keynet: Option<f64>,
+    pub rebuild_skill_decoded: Option<f64>,
+    pub emotion: Option<EmotionProbe>,
+}
+
+/// How well the decoder's poses carry the emotion condition: a softmax classifier trained on the
+/// real frames' (normalised) values tells apart decoded samples of each emotion.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EmotionProbe {
+    pub emotions: Vec<String>,
+    /// The classifier on the real validation frames.
+    pub real_accuracy: f64,
+    /// The classifier on poses decoded from prior samples z ~ N(0, I) with each one-hot condition.
+    pub prior_accuracy: f64,
+    /// The classifier on real frames of every emotion, encoded, then decoded with another
+    /// emotion's condition (the mood swapped, the motion kept).
+    pub swapped_accuracy: f64,
+}
+
+/// Timings and schedule of the training run.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct TrainingSummary {
+    pub seconds: f64,
+    pub parts: Vec<PartTraining>,
+    pub incremental: bool,
+}
+
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct PartTraining {
+    pub name: String,
+    pub seconds: f64,
+    pub cvae: Option<FitReport>,
+    pub audio: Option<FitReport>,
+    pub keys: Option<FitReport>,
+    /// Whether the weights started from the parent's.
+    pub from_parent: bool,
+}
+
+/// How one network's training went.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct FitReport {
+    pub epochs: usize,
+    pub best_epoch: usize,
+    /// Mean training loss of the first and of the last epoch.
+    pub first_train_loss: f64,
+    pub last_train_loss: f64,
+    /// Validation loss before any training step and at the best epoch.
+    pub initial_val_loss: f64,
+    pub best_val_loss: f64,
+    pub seconds: f64,
+}
+
+/// The three networks of one part, with their variable stores.
+pub struct PartNets {
+    pub cvae_vs: nn::VarStore,
+    pub cvae: Cvae,
+    pub audio_vs: nn::VarStore,
+    pub audio: AudioNet,
+    pub keys_vs: nn::VarStore,
+    pub keys: KeyNet,
+}
+
+impl PartNets {
+    /// Fresh (randomly initialised) networks for a part with `channels` channels.
+    pub fn new(
+        config: &TrainConfig,
+        channels: usize,
+        cond: usize,
+        bands: usize,
+        device: Device,
+    ) -> Self {
+        let cvae_vs = nn::VarStore::new(device);
+        let cvae = Cvae::new(&cvae_vs.root(), channels as i64, cond as i64, &config.cvae);
+        let audio_vs = nn::VarStore::new(device);
+        let audio = AudioNet::new(
+            &audio_vs.root(),
+            bands as i64,
+            config.cvae.latent,
+            &config.audio,
+        );
+        let keys_vs = nn::VarStore::new(device);
+        let keys = KeyNet::new(&keys_vs.root(), bands as i64, channels as i64, &config.keys);
+        PartNets {
+            cvae_vs,
+            cvae,
+            audio_vs,
+            audio,
+            keys_vs,
+            keys,
+        }
+    }
+
+    /// Loads the three blobs (an empty blob leaves that network as initialised).
+    pub fn load(&mut self, blobs: &[Vec<u8>], part: &str) -> Result<()> {
+        for (vs, blob, what) in [
+            (&mut self.cvae_vs, &blobs[0], "C-VAE"),
+            (&mut self.audio_vs, &blobs[1], "AudioNet"),
+            (&mut self.keys_vs, &blobs[2], "KeyNet"),
+        ] {
+            if blob.is_empty() {
+                continue;
+            }
+            vs.load_from_stream(Cursor::new(blob)).map_err(|e| {
+                Error::Invalid(format!(
+                    "model bundle: the {what} weights of part {part:?} do not fit its networks: {e}"
+                ))
+            })?;
+        }
+        Ok(())
+    }
+
+    pub fn save(&self, audio: bool, keys: bool) -> Result<[Vec<u8>; 3]> {
+        let save = |vs: &nn::VarStore| -> Result<Vec<u8>> {
+            let mut out = Vec::new();
+            vs.save_to_stream(&mut out)?;
+            Ok(out)
+        };
+        Ok([
+            save(&self.cvae_vs)?,
+            if audio {
+                save(&self.audio_vs)?
+            } else {
+                Vec::new()
+            },
+            if keys {
+                save(&self.keys_vs)?
+            } else {
+                Vec::new()
+            },
+        ])
+    }
+}
+
+impl Bundle {
+    /// The bundle as bytes (see the module docs for the layout).
+    pub fn to_bytes(&self) -> Result<Vec<u8>> {
+        let header = serde_json::to_vec(&self.header)
+            .map_err(|e| Error::Invalid(format!("model bundle header: {e}")))?;
+        let mut out =
+            Vec::with_capacity(header.len() + self.blobs.iter().map(Vec::len).sum::<usize>() + 64);
+        out.extend_from_slice(MAGIC);
+        out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
+        out.extend_from_slice(&(header.len() as u64).to_le_bytes());
+        out.extend_from_slice(&header);
+        out.extend_from_slice(&(self.blobs.len() as u32).to_le_bytes());
+        for blob in &self.blobs {
+            out.extend_from_slice(&(blob.len() as u64).to_le_bytes());
+            out.extend_from_slice(blob);
+        }
+        let digest = Sha256::digest(&out);
+        out.extend_from_slice(&digest);
+        Ok(out)
+    }
+
+    /// Reads bundle bytes; a damaged, truncated or foreign blob is refused with the reason.
+    pub fn from_bytes(bytes: &[u8]) -> Result<Self> {
+        Self::parse(bytes).map_err(|reason| Error::Invalid(format!("model bundle: {reason}")))
+    }
+
+    fn parse(bytes: &[u8]) -> std::result::Result<Self, String> {
+        if bytes.len() < MAGIC.len() || &bytes[..MAGIC.len()] != MAGIC {
+            return Err("not an audio2rig model bundle (bad magic bytes)".into());
+        }
+        if bytes.len() < MAGIC.len() + 4 + 8 + 4 + 32 {
+            return Err(format!("truncated ({} bytes)", bytes.len()));
+        }
+        let (body, stored) = bytes.split_at(bytes.len() - 32);
+        let computed = Sha256::digest(body);
+        if computed.as_slice() != stored {
+            return Err(format!(
+                "corrupt: sha256 check failed (stored {}, computed {}); the file is damaged or \
+                 truncated",
+                hex::encode(stored),
+                hex::encode(computed)
+            ));
+        }
+        let mut r = Reader {
+            bytes: body,
+            pos: MAGIC.len(),
+        };
+        let version = r.u32()?;
+        if version != FORMAT_VERSION {
+            return Err(format!(
+                "format version {version} is not supported (this build reads version \
+                 {FORMAT_VERSION})"
+            ));
+        }
+        let header_len = r.u64()? as usize;
+        let header: BundleHeader =
+            serde_json::from_slice(r.take(header_len)?).map_err(|e| format!("bad header: {e}"))?;
+        if header.format != FORMAT {
+            return Err(format!(
+                "header format is {:?}, expected {FORMAT:?}",
+                header.format
+            ));
+        }
+        let count = r.u32()? as usize;
+        if count != 3 * header.parts.len() {
+            return Err(format!(
+                "{count} weight blobs for {} parts (expected 3 per part)",
+                header.parts.len()
+            ));
+        }
+        let mut blobs = Vec::with_capacity(count);
+        for _ in 0..count {
+            let len = r.u64()? as usize;
+            blobs.push(r.take(len)?.to_vec());
+        }
+        if r.pos != body.len() {
+            return Err(format!(
+                "{} stray bytes after the weights",
+                body.len() - r.pos
+            ));
+        }
+        Ok(Bundle { header, blobs })
+    }
+
+    /// Writes the bundle atomically.
+    pub fn save(&self, path: &Path) -> Result<()> {
+        crate::formats::write_atomic(path, &self.to_bytes()?)
+    }
+
+    /// Reads a bundle file; errors name the file.
+    pub fn load(path: &Path) -> Result<Self> {
+        let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+        Self::parse(&bytes).map_err(|reason| Error::format(path, format!("model bundle: {reason}")))
+    }
+
+    /// The weights of part `index` (three blobs).
+    pub fn part_blobs(&self, index: usize) -> &[Vec<u8>] {
+        &self.blobs[3 * index..3 * index + 3]
+    }
+
+    /// Builds and loads the networks of part `index`.
+    pub fn part_nets(&self, index: usize, device: Device) -> Result<PartNets> {
+        let part = &self.header.parts[index];
+        let mut nets = PartNets::new(
+            &self.header.config,
+            part.channels.len(),
+            self.header.character.emotions.len(),
+            self.header.features.bands,
+            device,
+        );
+        nets.load(self.part_blobs(index), &part.name)?;
+        Ok(nets)
+    }
+
+    /// The id is a hash of the header (without the id) and the weights.
+    pub fn compute_id(&self) -> Result<String> {
+        let mut header = self.header.clone();
+        header.id = String::new();
+        let mut hasher = Sha256::new();
+        hasher.update(
+            serde_json::to_vec(&header)
+                .map_err(|e| Error::Invalid(format!("model bundle header: {e}")))?,
+        );
+        for blob in &self.blobs {
+            hasher.update((blob.len() as u64).to_le_bytes());
+            hasher.update(blob);
+        }
+        let hash = hex::encode(hasher.finalize());
+        Ok(format!("{}-{}", self.header.character.name, &hash[..16]))
+    }
+}
+
+struct Reader<'a> {
+    bytes: &'a [u8],
+    pos: usize,
+}
+
+impl<'a> Reader<'a> {
+    fn take(&mut self, n: usize) -> std::result::Result<&'a [u8], String> {
+        let end = self
+            .pos
+            .checked_add(n)
+            .filter(|&e| e <= self.bytes.len())
+            .ok_or_else(|| {
+                format!(
+                    "truncated: a field of {n} bytes at offset {} runs past the end",
+                    self.pos
+                )
+            })?;
+        let out = &self.bytes[self.pos..end];
+        self.pos = end;
+        Ok(out)
+    }
+    fn u32(&mut self) -> std::result::Result<u32, String> {
+        let b = self.take(4)?;
+        Ok(u32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+    }
+    fn u64(&mut self) -> std::result::Result<u64, String> {
+        let b = self.take(8)?;
+        let mut a = [0u8; 8];
+        a.copy_from_slice(b);
+        Ok(u64::from_le_bytes(a))
+    }
+}

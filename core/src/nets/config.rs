@@ -1,0 +1,383 @@
+//! Hyper-parameters of the three networks and their training schedules. Every field has a default
+//! (the values measured best on FACEGOOD, see docs/networks.md); a JSON or TOML config given to
+//! `audio2rig train --config` overrides any of them. The whole config is stored in the model
+//! bundle, so a bundle rebuilds its networks from its own header.
+
+use serde::{Deserialize, Serialize};
+
+/// Everything training needs besides the data.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrainConfig {
+    /// Seeds libtorch (weights, dropout) and the chunk sampler: the same data and config give the
+    /// same model.
+    pub seed: u64,
+    /// libtorch intra-op threads; 0 = all available cores.
+    pub threads: usize,
+    pub features: FeatureConfig,
+    pub cvae: CvaeConfig,
+    pub audio: AudioNetConfig,
+    pub keys: KeyNetConfig,
+    /// After early stopping on the validation take, this many more epochs (as a fraction of the
+    /// best epoch count) on all takes, the validation take included, at a lower learning rate.
+    pub refit_fraction: f64,
+    /// Incremental training (from a parent bundle): epochs as a fraction of the full schedule.
+    pub incremental_fraction: f64,
+    /// A part whose most moving channel has a training standard deviation below this is not
+    /// trained (its channels are held at their mean): FACEGOOD's nose wrinkle blips by 0.001.
+    pub min_part_std: f64,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        TrainConfig {
+            seed: 1,
+            threads: 0,
+            features: FeatureConfig::default(),
+            cvae: CvaeConfig::default(),
+            audio: AudioNetConfig::default(),
+            keys: KeyNetConfig::default(),
+            refit_fraction: 0.0,
+            incremental_fraction: 0.3,
+            min_part_std: 0.005,
+        }
+    }
+}
+
+impl TrainConfig {
+    /// A very small, fast configuration for tests and the demo's smoke run.
+    pub fn tiny() -> Self {
+        let mut c = TrainConfig::default();
+        c.cvae.hidden = 64;
+        c.cvae.latent = 8;
+        c.cvae.schedule = Schedule::short(8);
+        for enc in [&mut c.audio.encoder, &mut c.keys.encoder] {
+            enc.channels = vec![16, 24, 32];
+            enc.frame_layers = 1;
+            enc.gru_hidden = 24;
+        }
+        c.audio.head_hidden = 32;
+        c.keys.head_hidden = 32;
+        c.audio.schedule = Schedule::short(6);
+        c.keys.schedule = Schedule::short(6);
+        c.audio.chunk = 48;
+        c.keys.chunk = 48;
+        c.audio.batch = 4;
+        c.keys.batch = 4;
+        c
+    }
+
+    pub fn validate(&self) -> std::result::Result<(), String> {
+        let rate = self.features.rate;
+        if !(rate.is_power_of_two() && (1..=16).contains(&rate)) {
+            return Err(format!(
+                "features.rate must be 1, 2, 4, 8 or 16 (sub-steps per frame), got {rate}"
+            ));
+        }
+        let stages = rate.trailing_zeros() as usize;
+        for (name, enc) in [("audio", &self.audio.encoder), ("keys", &self.keys.encoder)] {
+            if enc.channels.len() != stages + 1 {
+                return Err(format!(
+                    "{name}.encoder.channels needs {} entries for features.rate {rate} (one for the \
+                     first convolution and one per stride-2 stage), got {}",
+                    stages + 1,
+                    enc.channels.len()
+                ));
+            }
+            if enc.channels.iter().any(|&c| c <= 0) || enc.kernel < 1 || enc.kernel % 2 == 0 {
+                return Err(format!(
+                    "{name}.encoder: channels must be positive and the kernel odd"
+                ));
+            }
+            if !(0.0..1.0).contains(&enc.dropout) {
+                return Err(format!("{name}.encoder.dropout must be in [0, 1)"));
+            }
+        }
+        if self.cvae.latent < 1 || self.cvae.hidden < 1 {
+            return Err("cvae.latent and cvae.hidden must be positive".into());
+        }
+        for (name, chunk, batch) in [
+            ("audio", self.audio.chunk, self.audio.batch),
+            ("keys", self.keys.chunk, self.keys.batch),
+        ] {
+            if chunk < 8 || batch < 1 {
+                return Err(format!("{name}: chunk must be >= 8 frames and batch >= 1"));
+            }
+        }
+        for (name, s) in [
+            ("cvae", &self.cvae.schedule),
+            ("audio", &self.audio.schedule),
+            ("keys", &self.keys.schedule),
+        ] {
+            if !(s.lr.is_finite() && s.lr > 0.0) {
+                return Err(format!("{name}.schedule.lr must be positive"));
+            }
+        }
+        if !(0.0..=1.0).contains(&self.refit_fraction)
+            || !(0.0..=1.0).contains(&self.incremental_fraction)
+        {
+            return Err("refit_fraction and incremental_fraction must be in [0, 1]".into());
+        }
+        Ok(())
+    }
+}
+
+/// How the audio is read: log-mel (80 bands, 10 ms hop), sampled `rate` times per animation frame.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FeatureConfig {
+    /// Sub-steps of log-mel per animation frame (a power of two); the encoder's stride-2 stages
+    /// bring it down to one vector per frame.
+    pub rate: usize,
+    /// Log-mel values are clamped from below to this (digital silence reads -23; background noise
+    /// in a booth sits around -12..-8).
+    pub floor: f32,
+    /// Normalise each take's features by its own per-band mean (and standard deviation) instead
+    /// of the training statistics: removes the recording's channel (microphone, room, gain).
+    pub per_take: bool,
+}
+
+impl Default for FeatureConfig {
+    fn default() -> Self {
+        FeatureConfig {
+            rate: 4,
+            floor: -16.0,
+            per_take: false,
+        }
+    }
+}
+
+/// An epoch budget with early stopping.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Schedule {
+    pub epochs: usize,
+    /// Stop after this many epochs without a better validation score.
+    pub patience: usize,
+    pub lr: f64,
+    /// AdamW decoupled weight decay.
+    pub weight_decay: f64,
+    /// The learning rate falls on a cosine to `lr * final_lr_fraction`.
+    pub final_lr_fraction: f64,
+    /// Validation and the saved weights use an exponential moving average of the weights with
+    /// this decay per step (warming up as `(1 + t) / (10 + t)`); 0 = the raw weights.
+    pub ema: f64,
+}
+
+impl Default for Schedule {
+    fn default() -> Self {
+        Schedule {
+            epochs: 40,
+            patience: 8,
+            lr: 2e-3,
+            weight_decay: 1e-4,
+            final_lr_fraction: 0.05,
+            ema: 0.0,
+        }
+    }
+}
+
+impl Schedule {
+    pub fn short(epochs: usize) -> Self {
+        Schedule {
+            epochs,
+            patience: epochs,
+            lr: 3e-3,
+            ..Schedule::default()
+        }
+    }
+}
+
+/// The C-VAE: dense encoder (values, condition) -> (mu, logvar); dense decoder (z, condition) ->
+/// values. Values are normalised per channel.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CvaeConfig {
+    pub hidden: i64,
+    pub latent: i64,
+    /// Weight of the KL term (summed over latent dimensions, per frame) against the mean squared
+    /// reconstruction error per channel.
+    pub kl_weight: f64,
+    pub batch: usize,
+    /// Gradient steps per epoch = frames / batch x this (at least 1 step).
+    pub epoch_fraction: f64,
+    pub schedule: Schedule,
+}
+
+impl Default for CvaeConfig {
+    fn default() -> Self {
+        CvaeConfig {
+            hidden: 256,
+            latent: 32,
+            kl_weight: 1e-3,
+            batch: 256,
+            epoch_fraction: 1.0,
+            schedule: Schedule {
+                epochs: 60,
+                patience: 12,
+                ..Schedule::default()
+            },
+        }
+    }
+}
+
+/// The audio encoder shared by the designs of AudioNet and KeyNet (each has its own weights):
+/// a convolution over the sub-frame log-mel, stride-2 stages down to the frame rate, residual
+/// convolutions at the frame rate, then one bidirectional GRU.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EncoderConfig {
+    /// Output channels of the first convolution and of each stride-2 stage.
+    pub channels: Vec<i64>,
+    pub kernel: i64,
+    /// Residual convolutions (kernel 3) at the frame rate: each widens the context by a frame
+    /// each side.
+    pub frame_layers: usize,
+    /// Hidden size of the bidirectional GRU per direction; 0 = no GRU (convolutions only).
+    pub gru_hidden: i64,
+    pub dropout: f64,
+}
+
+impl Default for EncoderConfig {
+    fn default() -> Self {
+        EncoderConfig {
+            channels: vec![64, 96, 128],
+            kernel: 5,
+            frame_layers: 2,
+            gru_hidden: 128,
+            dropout: 0.1,
+        }
+    }
+}
+
+/// Training-time augmentation of the log-mel (never at inference).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Augment {
+    /// Random gain: a log-mel offset uniform in +-this (natural-log units; 1.15 ~ +-5 dB).
+    pub gain: f64,
+    /// Gaussian noise on the normalised features, this standard deviation.
+    pub noise: f64,
+    /// SpecAugment-style masks per chunk: this many time masks of up to `time_mask` sub-steps.
+    pub time_masks: usize,
+    pub time_mask: usize,
+    /// ... and this many frequency masks of up to `freq_mask` bands.
+    pub freq_masks: usize,
+    pub freq_mask: usize,
+}
+
+impl Default for Augment {
+    fn default() -> Self {
+        Augment {
+            gain: 1.15,
+            noise: 0.1,
+            time_masks: 2,
+            time_mask: 12,
+            freq_masks: 2,
+            freq_mask: 10,
+        }
+    }
+}
+
+/// AudioNet: the encoder, then dense layers to the C-VAE's latent.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AudioNetConfig {
+    pub encoder: EncoderConfig,
+    pub head_hidden: i64,
+    /// Weight of the MSE to the C-VAE's latent mean.
+    pub latent_weight: f64,
+    /// Weight of the value MSE through the frozen decoder (0 = latent only).
+    pub value_weight: f64,
+    /// Weight of the first-difference (velocity) MSE through the decoder: keeps the motion crisp.
+    pub velocity_weight: f64,
+    /// Weight of `1 - Pearson correlation` per channel (pooled over the batch), averaged over
+    /// channels: scale-free, so channels that move little in training still get tracked.
+    pub corr_weight: f64,
+    /// Channel weights in the value losses: (variance / mean variance)^power; 1 weights like the
+    /// metrics (raw units), 0 weights every normalised channel alike.
+    pub channel_weight_power: f64,
+    /// Frames per training chunk and chunks per batch.
+    pub chunk: usize,
+    pub batch: usize,
+    /// Gradient steps per epoch = frames / (chunk x batch) x this (at least 1).
+    pub epoch_fraction: f64,
+    pub augment: Augment,
+    pub schedule: Schedule,
+}
+
+impl Default for AudioNetConfig {
+    fn default() -> Self {
+        AudioNetConfig {
+            encoder: EncoderConfig::default(),
+            head_hidden: 128,
+            latent_weight: 0.1,
+            value_weight: 1.0,
+            velocity_weight: 1.0,
+            corr_weight: 0.0,
+            channel_weight_power: 1.0,
+            chunk: 96,
+            batch: 16,
+            epoch_fraction: 1.0,
+            augment: Augment::default(),
+            schedule: Schedule::default(),
+        }
+    }
+}
+
+/// KeyNet's loss on the key probability.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum KeyLoss {
+    Focal,
+    Bce,
+}
+
+/// KeyNet: its own encoder, then per channel a key logit and in/out slopes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct KeyNetConfig {
+    pub encoder: EncoderConfig,
+    pub head_hidden: i64,
+    /// Soft key labels: a Gaussian of this sigma (frames) around each truth key.
+    pub sigma: f64,
+    /// The key loss: `focal` (CenterNet's penalty-reduced focal loss on the Gaussian heatmap,
+    /// made for peak picking) or `bce` (binary cross-entropy on the soft labels, `pos_weight` on
+    /// the key side).
+    pub loss: KeyLoss,
+    /// BCE weight of the positive (key) side.
+    pub pos_weight: f64,
+    /// Weight of the slope MSE (normalised units, at key frames).
+    pub slope_weight: f64,
+    /// Peak picking: keys at least this many frames apart.
+    pub min_spacing: usize,
+    pub chunk: usize,
+    pub batch: usize,
+    pub epoch_fraction: f64,
+    pub augment: Augment,
+    pub schedule: Schedule,
+}
+
+impl Default for KeyNetConfig {
+    fn default() -> Self {
+        KeyNetConfig {
+            encoder: EncoderConfig {
+                channels: vec![48, 64, 96],
+                frame_layers: 2,
+                gru_hidden: 96,
+                ..EncoderConfig::default()
+            },
+            head_hidden: 128,
+            sigma: 1.0,
+            loss: KeyLoss::Focal,
+            pos_weight: 4.0,
+            slope_weight: 0.5,
+            min_spacing: 2,
+            chunk: 96,
+            batch: 16,
+            epoch_fraction: 1.0,
+            augment: Augment::default(),
+            schedule: Schedule::default(),
+        }
+    }
+}

@@ -1,0 +1,313 @@
+//! Training data of one face part as tensors: per take the normalised values, the emotion
+//! condition, the audio features and the KeyNet targets; chunk sampling; chunked inference over a
+//! whole take.
+
+use std::collections::BTreeMap;
+
+use tch::{Device, Kind, Tensor};
+
+use crate::character::Character;
+use crate::dataset::Take;
+
+/// Inference runs over windows of `INFER_CHUNK + 2 * INFER_OVERLAP` frames, keeping the centre
+/// `INFER_CHUNK` of each.
+pub const INFER_CHUNK: usize = 96;
+pub const INFER_OVERLAP: usize = 16;
+
+/// A deterministic generator for chunk sampling and augmentation (SplitMix64).
+#[derive(Debug, Clone)]
+pub struct Rng(pub u64);
+
+impl Rng {
+    pub fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+    /// Uniform in [0, 1).
+    pub fn unit(&mut self) -> f64 {
+        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
+    }
+    /// Uniform in 0..n (n > 0).
+    pub fn below(&mut self, n: usize) -> usize {
+        (self.unit() * n as f64) as usize % n.max(1)
+    }
+}
+
+/// The emotion condition of a take: one weight per emotion of the character, in its order
+/// (labels the character does not know are ignored; no labels is all zeros, i.e. neutral).
+pub fn condition(character: &Character, emotion: &BTreeMap<String, f64>) -> Vec<f32> {
+    character
+        .emotions
+        .iter()
+        .map(|e| emotion.get(e).copied().unwrap_or(0.0) as f32)
+        .collect()
+}
+
+/// One take of one part, ready for the networks.
+pub struct TakeTensors {
+    pub name: String,
+    pub start_frame: i64,
+    pub frames: usize,
+    /// `[frames * rate, bands]`, normalised; `None` for takes without audio.
+    pub features: Option<Tensor>,
+    /// `[frames, channels]`, normalised.
+    pub values: Tensor,
+    /// `[channels][frames]` raw values, for the metrics.
+    pub raw: Vec<Vec<f64>>,
+    /// `[channels]` truth key frames (on the take's frame axis).
+    pub key_frames: Vec<Vec<f64>>,
+    /// `[frames, emotions]`.
+    pub cond: Tensor,
+    /// `[frames, channels]` soft key labels in [0, 1].
+    pub key_soft: Tensor,
+    /// `[frames, channels]` 1 at the frame nearest each truth key.
+    pub key_mask: Tensor,
+    /// `[frames, channels, 2]` truth in/out slopes (normalised units): the key's at key frames,
+    /// the curve's central difference elsewhere.
+    pub slopes: Tensor,
+    /// The C-VAE latent mean per frame `[frames, latent]`, once the C-VAE is trained.
+    pub latent: Option<Tensor>,
+}
+
+/// Builds the part's tensors for a take. A channel the take lacks reads as its training mean
+/// (normalised 0) with no keys.
+#[allow(clippy::too_many_arguments)]
+pub fn take_tensors(
+    take: &Take,
+    features: Option<&Tensor>,
+    channels: &[String],
+    mean: &[f64],
+    std: &[f64],
+    cond: &[f32],
+    sigma: f64,
+    device: Device,
+) -> TakeTensors {
+    let n = take.frame_count();
+    let c = channels.len();
+    let mut values = vec![0f32; n * c];
+    let mut raw = Vec::with_capacity(c);
+    let mut key_frames = Vec::with_capacity(c);
+    let mut soft = vec![0f32; n * c];
+    let mut mask = vec![0f32; n * c];
+    let mut slopes = vec![0f32; n * c * 2];
+    let radius = (3.0 * sigma).ceil() as i64;
+    for (ci, name) in channels.iter().enumerate() {
+        match take.channel_index(name) {
+            Some(i) => {
+                for (f, &v) in take.values[i].iter().enumerate() {
+                    values[f * c + ci] = ((v - mean[ci]) / std[ci]) as f32;
+                }
+                // Slope targets everywhere: the curve's central difference; key frames get the
+                // key's own slopes below.
+                let v = &take.values[i];
+                for f in 0..n {
+                    let d = match (f, n) {
+                        (_, 1) => 0.0,
+                        (0, _) => v[1] - v[0],
+                        (f, n) if f == n - 1 => v[f] - v[f - 1],
+                        (f, _) => (v[f + 1] - v[f - 1]) / 2.0,
+                    };
+                    let at = f * c + ci;
+                    slopes[2 * at] = (d / std[ci]) as f32;
+                    slopes[2 * at + 1] = (d / std[ci]) as f32;
+                }
+                raw.push(take.values[i].clone());
+                let keys = &take.keys[i];
+                key_frames.push(keys.iter().map(|k| k.frame).collect());
+                for k in keys {
+                    let r = k.frame - take.start_frame as f64;
+                    let centre = r.round() as i64;
+                    for t in centre - radius..=centre + radius {
+                        if t < 0 || t as usize >= n {
+                            continue;
+                        }
+                        let y = if sigma > 0.0 {
+                            (-(t as f64 - r).powi(2) / (2.0 * sigma * sigma)).exp()
+                        } else {
+                            f64::from(u8::from(t == centre))
+                        } as f32;
+                        let at = t as usize * c + ci;
+                        soft[at] = soft[at].max(y);
+                    }
+                    if centre >= 0 && (centre as usize) < n {
+                        let at = centre as usize * c + ci;
+                        mask[at] = 1.0;
+                        slopes[2 * at] = (k.in_slope / std[ci]) as f32;
+                        slopes[2 * at + 1] = (k.out_slope / std[ci]) as f32;
+                    }
+                }
+            }
+            None => {
+                raw.push(vec![mean[ci]; n]);
+                key_frames.push(Vec::new());
+            }
+        }
+    }
+    let nc = [n as i64, c as i64];
+    let cond_rows: Vec<f32> = (0..n).flat_map(|_| cond.iter().copied()).collect();
+    TakeTensors {
+        name: take.name.clone(),
+        start_frame: take.start_frame,
+        frames: n,
+        features: features.map(Tensor::shallow_clone),
+        values: Tensor::from_slice(&values).view(nc).to_device(device),
+        raw,
+        key_frames,
+        cond: Tensor::from_slice(&cond_rows)
+            .view([n as i64, cond.len() as i64])
+            .to_device(device),
+        key_soft: Tensor::from_slice(&soft).view(nc).to_device(device),
+        key_mask: Tensor::from_slice(&mask).view(nc).to_device(device),
+        slopes: Tensor::from_slice(&slopes)
+            .view([n as i64, c as i64, 2])
+            .to_device(device),
+        latent: None,
+    }
+}
+
+/// A batch of chunks from the takes with audio.
+pub struct Batch {
+    /// `[batch, len * rate, bands]`
+    pub features: Tensor,
+    pub values: Tensor,
+    pub cond: Tensor,
+    pub key_soft: Tensor,
+    pub key_mask: Tensor,
+    pub slopes: Tensor,
+    pub latent: Option<Tensor>,
+}
+
+/// `batch` random chunks of `len` frames (takes weighted by their length; every take must have
+/// features and at least `len` frames).
+pub fn sample_batch(
+    takes: &[&TakeTensors],
+    rng: &mut Rng,
+    batch: usize,
+    len: usize,
+    rate: usize,
+) -> Batch {
+    let weights: Vec<usize> = takes.iter().map(|t| t.frames + 1 - len).collect();
+    let total: usize = weights.iter().sum();
+    let mut parts: Vec<(&TakeTensors, i64)> = Vec::with_capacity(batch);
+    for _ in 0..batch {
+        let mut pick = rng.below(total);
+        let mut which = 0;
+        while pick >= weights[which] {
+            pick -= weights[which];
+            which += 1;
+        }
+        parts.push((takes[which], pick as i64));
+    }
+    let l = len as i64;
+    let stack = |f: &dyn Fn(&TakeTensors) -> &Tensor, scale: i64| {
+        Tensor::stack(
+            &parts
+                .iter()
+                .map(|(t, s)| f(t).narrow(0, s * scale, l * scale))
+                .collect::<Vec<_>>(),
+            0,
+        )
+    };
+    Batch {
+        features: Tensor::stack(
+            &parts
+                .iter()
+                .map(|(t, s)| {
+                    t.features
+                        .as_ref()
+                        .expect("sampled takes have features")
+                        .narrow(0, s * rate as i64, l * rate as i64)
+                })
+                .collect::<Vec<_>>(),
+            0,
+        ),
+        values: stack(&|t| &t.values, 1),
+        cond: stack(&|t| &t.cond, 1),
+        key_soft: stack(&|t| &t.key_soft, 1),
+        key_mask: stack(&|t| &t.key_mask, 1),
+        slopes: stack(&|t| &t.slopes, 1),
+        latent: parts
+            .iter()
+            .all(|(t, _)| t.latent.is_some())
+            .then(|| stack(&|t| t.latent.as_ref().expect("checked"), 1)),
+    }
+}
+
+/// Runs `f` (`[b, len * rate, bands] -> [b, len, d]`) over a whole take's features
+/// `[frames * rate, bands]` in overlapping windows of `chunk + 2 * overlap` frames batched
+/// together, keeping each window's centre: a long take costs a few batched passes instead of one
+/// long sequential GRU walk, and every frame sees context like in training. Returns `[frames, d]`.
+pub fn chunked(
+    features: &Tensor,
+    frames: usize,
+    rate: usize,
+    chunk: usize,
+    overlap: usize,
+    f: &dyn Fn(&Tensor) -> Tensor,
+) -> Tensor {
+    let window = chunk + 2 * overlap;
+    if frames <= window {
+        return f(&features.unsqueeze(0)).squeeze_dim(0);
+    }
+    let mut starts = Vec::new();
+    let mut pieces = Vec::new();
+    let mut s = 0;
+    while s < frames {
+        let w0 = s.saturating_sub(overlap).min(frames - window);
+        let keep = chunk.min(frames - s);
+        starts.push(w0);
+        pieces.push((s - w0, keep));
+        s += chunk;
+    }
+    let r = rate as i64;
+    let x = Tensor::stack(
+        &starts
+            .iter()
+            .map(|&w0| features.narrow(0, w0 as i64 * r, window as i64 * r))
+            .collect::<Vec<_>>(),
+        0,
+    );
+    let y = f(&x);
+    let parts: Vec<Tensor> = pieces
+        .iter()
+        .enumerate()
+        .map(|(i, &(off, keep))| y.get(i as i64).narrow(0, off as i64, keep as i64))
+        .collect();
+    Tensor::cat(&parts, 0)
+}
+
+/// `[frames, channels]` tensor -> `[channels][frames]` f64.
+pub fn columns(t: &Tensor) -> Vec<Vec<f64>> {
+    let t = t.to_kind(Kind::Double).to_device(Device::Cpu).contiguous();
+    let size = t.size();
+    let (n, c) = (size[0] as usize, size.get(1).copied().unwrap_or(1) as usize);
+    let flat = Vec::<f64>::try_from(t.flatten(0, -1)).unwrap_or_default();
+    (0..c)
+        .map(|ci| (0..n).map(|f| flat[f * c + ci]).collect())
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn chunked_equals_one_pass_for_a_pointwise_function() {
+        let frames = 50;
+        let x = Tensor::arange((frames * 2 * 3) as i64, (Kind::Float, Device::Cpu))
+            .view([(frames * 2) as i64, 3]);
+        // A per-frame function: mean over each frame's two sub-steps.
+        let f = |b: &Tensor| {
+            let s = b.size();
+            b.view([s[0], s[1] / 2, 2, 3])
+                .mean_dim(2, false, Kind::Float)
+        };
+        let whole = f(&x.unsqueeze(0)).squeeze_dim(0);
+        let pieces = chunked(&x, frames, 2, 8, 3, &f);
+        assert_eq!(pieces.size(), whole.size());
+        assert!(pieces.allclose(&whole, 1e-6, 1e-6, false));
+    }
+}

@@ -1,0 +1,196 @@
+//! Training on a tiny SYNTHETIC set: every network's loss falls, bundles round-trip and a corrupt
+//! one is refused with a clear error, incremental training starts from its parent's weights.
+
+use std::sync::OnceLock;
+
+use audio2rig_core::character::Character;
+use audio2rig_core::dataset::Take;
+use audio2rig_core::nets::bundle::FitReport;
+use audio2rig_core::nets::testing::synthetic_take;
+use audio2rig_core::nets::{Bundle, Silent, TrainConfig, TrainInput, train};
+use tch::Device;
+
+fn takes() -> Vec<Take> {
+    vec![
+        synthetic_take(1, 6.0, 24.0, 1001, 0.0).unwrap(),
+        synthetic_take(2, 6.0, 24.0, 1001, 1.0).unwrap(),
+        synthetic_take(3, 6.0, 24.0, 1001, 0.0).unwrap(),
+    ]
+}
+
+fn config() -> TrainConfig {
+    let mut c = TrainConfig::tiny();
+    c.threads = 1;
+    c
+}
+
+fn character() -> Character {
+    Character::new("synthetic_sam", 24.0)
+}
+
+fn trained() -> &'static Bundle {
+    static BUNDLE: OnceLock<Bundle> = OnceLock::new();
+    BUNDLE.get_or_init(|| {
+        let takes = takes();
+        let character = character();
+        train(
+            &TrainInput {
+                character: &character,
+                takes: &takes,
+                publish_sha256: vec!["0".repeat(64); takes.len()],
+                validation: None,
+                config: config(),
+                parent: None,
+                device: Device::Cpu,
+            },
+            &mut Silent,
+        )
+        .unwrap()
+    })
+}
+
+fn fell(r: &FitReport, what: &str) {
+    train_loss_fell(r, what);
+    assert!(
+        r.best_val_loss < r.initial_val_loss,
+        "{what}: validation loss did not fall below its start {} (best {})",
+        r.initial_val_loss,
+        r.best_val_loss
+    );
+}
+
+fn train_loss_fell(r: &FitReport, what: &str) {
+    assert!(r.epochs > 0, "{what}: no epochs ran");
+    assert!(
+        r.last_train_loss < r.first_train_loss,
+        "{what}: training loss rose {} -> {}",
+        r.first_train_loss,
+        r.last_train_loss
+    );
+}
+
+#[test]
+fn training_lowers_every_networks_loss() {
+    let b = trained();
+    let h = &b.header;
+    // The synthetic character's jaw/mouth, tongue and brow parts move; the head never does.
+    let names: Vec<&str> = h.parts.iter().map(|p| p.name.as_str()).collect();
+    assert_eq!(names, ["mouth", "tongue", "upper"]);
+    assert_eq!(h.training.parts.len(), 3);
+    for t in &h.training.parts {
+        fell(t.cvae.as_ref().unwrap(), &format!("{} C-VAE", t.name));
+        let audio = t.audio.as_ref().unwrap();
+        if t.name == "upper" {
+            // The synthetic brow drifts on a slow sine of random phase that the audio does not
+            // carry: on a held-out take there is nothing for AudioNet to hear, only to fit.
+            train_loss_fell(audio, "upper AudioNet");
+        } else {
+            fell(audio, &format!("{} AudioNet", t.name));
+        }
+        fell(t.keys.as_ref().unwrap(), &format!("{} KeyNet", t.name));
+    }
+    // The manifest names every take and which one validated.
+    assert_eq!(h.manifest.len(), 3);
+    assert!(h.manifest[2].validation && !h.manifest[0].validation);
+    assert_eq!(h.version, 1);
+    assert!(h.parent.is_none());
+    assert!(h.id.starts_with("synthetic_sam-"));
+}
+
+#[test]
+fn bundle_round_trips_and_corruption_is_refused() {
+    let b = trained();
+    let bytes = b.to_bytes().unwrap();
+    let back = Bundle::from_bytes(&bytes).unwrap();
+    assert_eq!(&back, b);
+
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("model.a2r");
+    b.save(&path).unwrap();
+    assert_eq!(&Bundle::load(&path).unwrap(), b);
+
+    // One flipped byte in the weights: the checksum refuses it, naming the file.
+    let mut bad = bytes.clone();
+    let at = bad.len() / 2;
+    bad[at] ^= 0x40;
+    std::fs::write(&path, &bad).unwrap();
+    let msg = Bundle::load(&path).unwrap_err().to_string();
+    assert!(msg.contains("model.a2r") && msg.contains("sha256"), "{msg}");
+    // Truncated, and not a bundle at all.
+    let msg = Bundle::from_bytes(&bytes[..bytes.len() - 100])
+        .unwrap_err()
+        .to_string();
+    assert!(
+        msg.contains("corrupt") || msg.contains("truncated"),
+        "{msg}"
+    );
+    let msg = Bundle::from_bytes(b"{\"format\": \"audio2rig-keys\"}")
+        .unwrap_err()
+        .to_string();
+    assert!(msg.contains("not an audio2rig model bundle"), "{msg}");
+    assert!(Bundle::from_bytes(&[]).is_err());
+}
+
+#[test]
+fn incremental_training_starts_from_the_parents_weights() {
+    let parent = trained();
+    let takes = takes();
+    let character = character();
+    let run = |fraction: f64| {
+        let mut c = config();
+        c.incremental_fraction = fraction;
+        train(
+            &TrainInput {
+                character: &character,
+                takes: &takes,
+                publish_sha256: vec!["0".repeat(64); takes.len()],
+                validation: None,
+                config: c,
+                parent: Some(parent),
+                device: Device::Cpu,
+            },
+            &mut Silent,
+        )
+        .unwrap()
+    };
+    // No epochs: the child is the parent's weights exactly.
+    let child = run(0.0);
+    assert_eq!(child.header.version, 2);
+    let p = child.header.parent.as_ref().unwrap();
+    assert_eq!((p.id.as_str(), p.version), (parent.header.id.as_str(), 1));
+    for i in 0..parent.header.parts.len() {
+        let a = parent.part_nets(i, Device::Cpu).unwrap();
+        let b = child.part_nets(i, Device::Cpu).unwrap();
+        for (va, vb) in [
+            (&a.cvae_vs, &b.cvae_vs),
+            (&a.audio_vs, &b.audio_vs),
+            (&a.keys_vs, &b.keys_vs),
+        ] {
+            let (va, vb) = (va.variables(), vb.variables());
+            assert_eq!(va.len(), vb.len());
+            for (name, t) in &va {
+                assert!(t.equal(&vb[name]), "{name} differs from the parent's");
+            }
+        }
+    }
+    // A short schedule: before its first step it scores what the parent scored at its best.
+    let child = run(0.5);
+    for (pt, ct) in parent
+        .header
+        .training
+        .parts
+        .iter()
+        .zip(&child.header.training.parts)
+    {
+        assert!(ct.from_parent);
+        let (pc, cc) = (pt.cvae.as_ref().unwrap(), ct.cvae.as_ref().unwrap());
+        assert!(
+            (cc.initial_val_loss - pc.best_val_loss).abs() < 1e-5,
+            "{}: child starts at {} but the parent ended at {}",
+            pt.name,
+            cc.initial_val_loss,
+            pc.best_val_loss
+        );
+        assert!(cc.epochs <= pc.epochs.div_ceil(2));
+    }
+}

@@ -1,0 +1,323 @@
+//! `audio2rig infer`: a model bundle and a WAV -> an `audio2rig-keys` v1 file (and with `--anim`
+//! a Maya `.anim`), with the artist's controls from a settings sidecar and flags.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use audio2rig_core::audio::load_wav;
+use audio2rig_core::formats::keys::{self, AudioRef, KeyFile, ModelRef};
+use audio2rig_core::formats::settings::{
+    self, EmotionKey, EmotionSpec, Filters, Settings, TangentFilter, ValueFilter,
+};
+use audio2rig_core::formats::{maya_anim, sha256_file};
+use audio2rig_core::infer::{InferOptions, Keying, Model};
+use audio2rig_core::nets::Bundle;
+use audio2rig_core::{Error, Result};
+
+#[derive(Debug, clap::Args)]
+pub struct InferArgs {
+    /// The model bundle (from `audio2rig train`).
+    #[arg(long)]
+    pub model: PathBuf,
+    /// The dialogue (any WAV; resampled to 16 kHz mono).
+    #[arg(long)]
+    pub wav: PathBuf,
+    /// The key file to write (`<name>.keys.json`).
+    #[arg(short, long)]
+    pub out: PathBuf,
+    /// Also write a Maya .anim (beside the key file, or at the path given).
+    #[arg(long, num_args = 0..=1, default_missing_value = "")]
+    pub anim: Option<PathBuf>,
+    /// A settings sidecar (audio2rig-settings); default: `<wav stem>.json` beside the WAV if
+    /// present. Flags override its fields.
+    #[arg(long)]
+    pub settings: Option<PathBuf>,
+    /// The shot frame at which the audio starts.
+    #[arg(long, default_value_t = 0)]
+    pub start_frame: i64,
+    /// Frames to animate (default: the audio's length at the model's frame rate).
+    #[arg(long)]
+    pub frames: Option<usize>,
+    /// Emotion weights for the whole take, 0..1 each, mixable: `sad=0.7,happy=0.3`.
+    #[arg(long)]
+    pub emotion: Option<String>,
+    /// An emotion key (repeatable): `FRAME:name=w,name=w` (a mood change inside the shot,
+    /// interpolated between keys).
+    #[arg(long = "emotion-key", value_name = "FRAME:WEIGHTS")]
+    pub emotion_keys: Vec<String>,
+    /// Multiplies the number of keys (0.5 half as many, 2 twice).
+    #[arg(long)]
+    pub key_density: Option<f64>,
+    /// Animate on Ns: keys only on every Nth frame from the start (2 = on 2s).
+    #[arg(long)]
+    pub rate: Option<u32>,
+    /// Tangents: model (KeyNet), clamped (no overshoot), flat, linear.
+    #[arg(long)]
+    pub tangents: Option<String>,
+    /// Value filter: v' = clamp(gain * v + offset, min, max), |v'| < threshold -> 0.
+    #[arg(long)]
+    pub value_gain: Option<f64>,
+    #[arg(long)]
+    pub value_offset: Option<f64>,
+    #[arg(long)]
+    pub value_min: Option<f64>,
+    #[arg(long)]
+    pub value_max: Option<f64>,
+    #[arg(long)]
+    pub value_threshold: Option<f64>,
+    /// Gaussian smoothing per part, sigma in frames (repeatable): `upper=2`.
+    #[arg(long, value_name = "PART=SIGMA")]
+    pub smooth: Vec<String>,
+    /// Stepped keys (2D) held at least this many frames.
+    #[arg(long)]
+    pub stepped: Option<u32>,
+    /// Also write the channels that never move in training, at their constant.
+    #[arg(long)]
+    pub constants: bool,
+    /// Where keys come from: keynet (the model's keys), reduction (the reduction rule on the
+    /// decoded curve, for comparison) or every-frame (the decoded curve baked).
+    #[arg(long, default_value = "keynet")]
+    pub keying: String,
+    /// Also write the dense decoded curves, key probabilities and slopes as JSON (analysis).
+    #[arg(long)]
+    pub dump_dense: Option<PathBuf>,
+}
+
+/// The outcome of one inference.
+#[derive(Debug, Clone)]
+pub struct Inferred {
+    pub keys: KeyFile,
+    pub audio_seconds: f64,
+    /// Seconds from the loaded model and decoded audio to the keys.
+    pub compute_seconds: f64,
+}
+
+pub fn run(args: InferArgs, device: tch::Device) -> anyhow::Result<()> {
+    crate::train::passive_openmp();
+    let settings = settings_from_args(&args)?;
+    let bundle = Bundle::load(&args.model)?;
+    let model = Model::new(&bundle, device)?;
+    let keying = match args.keying.as_str() {
+        "keynet" => Keying::KeyNet,
+        "reduction" => Keying::Reduction,
+        "every-frame" => Keying::EveryFrame,
+        other => anyhow::bail!("--keying {other}: expected keynet, reduction or every-frame"),
+    };
+    let inferred = infer_file(
+        &model,
+        &args.wav,
+        &InferOptions {
+            start_frame: args.start_frame,
+            frames: args.frames,
+            settings: settings.clone(),
+            constants: args.constants,
+            keying,
+        },
+    )?;
+    if let Some(path) = &args.dump_dense {
+        let audio = load_wav(&args.wav)?;
+        let n = args
+            .frames
+            .unwrap_or_else(|| model.frames_for(audio.samples.len()));
+        let _guard = tch::no_grad_guard();
+        let features = model.features(&audio.samples, n)?;
+        let cond = audio2rig_core::controls::emotion_conditions(
+            settings.emotion.as_ref(),
+            &model.header.character.emotions,
+            args.start_frame,
+            n,
+        )?;
+        let dense = model.dense(&features, n, &cond);
+        std::fs::write(path, serde_json::to_vec(&dense)?)?;
+    }
+    keys::write(&args.out, &inferred.keys)?;
+    let count: usize = inferred.keys.channels.iter().map(|c| c.keys.len()).sum();
+    println!(
+        "{} keys on {} channels over frames {}..={} written to {} ({:.1} s of audio in {:.3} s, {:.0}x real time)",
+        count,
+        inferred.keys.channels.len(),
+        inferred.keys.start_frame,
+        inferred.keys.end_frame,
+        args.out.display(),
+        inferred.audio_seconds,
+        inferred.compute_seconds,
+        inferred.audio_seconds / inferred.compute_seconds.max(1e-9)
+    );
+    if let Some(anim) = &args.anim {
+        let path = if anim.as_os_str().is_empty() {
+            anim_path_beside(&args.out)
+        } else {
+            anim.clone()
+        };
+        maya_anim::write_keys(&path, &inferred.keys)?;
+        println!("Maya .anim written to {}", path.display());
+    }
+    Ok(())
+}
+
+/// `out.keys.json` -> `out.anim`.
+pub fn anim_path_beside(out: &Path) -> PathBuf {
+    let name = out
+        .file_name()
+        .map(|n| n.to_string_lossy().to_string())
+        .unwrap_or_else(|| "out".into());
+    let stem = name
+        .strip_suffix(".keys.json")
+        .or_else(|| name.strip_suffix(".json"))
+        .unwrap_or(&name);
+    out.with_file_name(format!("{stem}.anim"))
+}
+
+/// Infers keys for a WAV file with a loaded model.
+pub fn infer_file(model: &Model, wav: &Path, opts: &InferOptions) -> Result<Inferred> {
+    let audio = load_wav(wav)?;
+    let sha256 = sha256_file(wav)?;
+    let started = Instant::now();
+    let channels = model.infer(&audio.samples, opts)?;
+    let (start_frame, settings) = (opts.start_frame, &opts.settings);
+    let compute_seconds = started.elapsed().as_secs_f64();
+    let n = opts
+        .frames
+        .unwrap_or_else(|| model.frames_for(audio.samples.len()));
+    let h = &model.header;
+    let keys = KeyFile {
+        fps: h.fps,
+        start_frame,
+        end_frame: start_frame + n as i64 - 1,
+        character: h.character.name.clone(),
+        model: ModelRef {
+            id: h.id.clone(),
+            version: h.version,
+        },
+        audio: AudioRef { sha256 },
+        settings: settings.clone(),
+        channels,
+    };
+    keys.validate()?;
+    Ok(Inferred {
+        keys,
+        audio_seconds: audio.duration_seconds(),
+        compute_seconds,
+    })
+}
+
+/// The sidecar (explicit, or `<wav stem>.json` beside the WAV) with the flags on top.
+pub fn settings_from_args(args: &InferArgs) -> Result<Settings> {
+    let sidecar = match &args.settings {
+        Some(p) => Some(p.clone()),
+        None => {
+            let p = args.wav.with_extension("json");
+            p.is_file().then_some(p)
+        }
+    };
+    let mut s = match sidecar {
+        Some(p) => settings::read(&p)?,
+        None => Settings::default(),
+    };
+    if let Some(e) = &args.emotion {
+        s.emotion = Some(EmotionSpec::Constant(parse_weights(e, "--emotion")?));
+    }
+    if !args.emotion_keys.is_empty() {
+        let mut keys = Vec::new();
+        for k in &args.emotion_keys {
+            let (frame, weights) = k.split_once(':').ok_or_else(|| {
+                Error::Invalid(format!("--emotion-key {k}: expected FRAME:name=w,..."))
+            })?;
+            let frame: f64 = frame
+                .trim()
+                .parse()
+                .map_err(|_| Error::Invalid(format!("--emotion-key {k}: bad frame {frame:?}")))?;
+            keys.push(EmotionKey {
+                frame,
+                weights: parse_weights(weights, "--emotion-key")?,
+            });
+        }
+        keys.sort_by(|a, b| a.frame.total_cmp(&b.frame));
+        s.emotion = Some(EmotionSpec::Keys(keys));
+    }
+    if let Some(d) = args.key_density {
+        s.key_density = Some(d);
+    }
+    if let Some(h) = args.stepped {
+        s.stepped = Some(h);
+    }
+    for sm in &args.smooth {
+        let (part, sigma) = sm
+            .split_once('=')
+            .ok_or_else(|| Error::Invalid(format!("--smooth {sm}: expected PART=SIGMA")))?;
+        let sigma: f64 = sigma
+            .parse()
+            .map_err(|_| Error::Invalid(format!("--smooth {sm}: bad sigma")))?;
+        s.smooth.insert(part.to_string(), sigma);
+    }
+    let value_flags = [
+        args.value_gain,
+        args.value_offset,
+        args.value_min,
+        args.value_max,
+        args.value_threshold,
+    ];
+    if args.rate.is_some() || args.tangents.is_some() || value_flags.iter().any(Option::is_some) {
+        let mut f: Filters = s.filters.clone().unwrap_or_default();
+        if let Some(r) = args.rate {
+            f.rate = Some(r);
+        }
+        if let Some(t) = &args.tangents {
+            f.tangent = Some(match t.as_str() {
+                "model" => TangentFilter::Model,
+                "clamped" => TangentFilter::Clamped,
+                "flat" => TangentFilter::Flat,
+                "linear" => TangentFilter::Linear,
+                other => {
+                    return Err(Error::Invalid(format!(
+                        "--tangents {other}: expected model, clamped, flat or linear"
+                    )));
+                }
+            });
+        }
+        if value_flags.iter().any(Option::is_some) {
+            let mut v: ValueFilter = f.value.clone().unwrap_or_default();
+            if let Some(x) = args.value_gain {
+                v.gain = x;
+            }
+            if let Some(x) = args.value_offset {
+                v.offset = x;
+            }
+            if args.value_min.is_some() {
+                v.min = args.value_min;
+            }
+            if args.value_max.is_some() {
+                v.max = args.value_max;
+            }
+            if let Some(x) = args.value_threshold {
+                v.threshold = x;
+            }
+            f.value = Some(v);
+        }
+        s.filters = Some(f);
+    }
+    s.validate()?;
+    Ok(s)
+}
+
+/// `sad=0.7,happy=0.3` -> weights.
+pub fn parse_weights(text: &str, flag: &str) -> Result<BTreeMap<String, f64>> {
+    let mut out = BTreeMap::new();
+    for item in text.split(',').map(str::trim).filter(|s| !s.is_empty()) {
+        let (name, w) = item
+            .split_once('=')
+            .ok_or_else(|| Error::Invalid(format!("{flag} {text}: expected name=weight")))?;
+        let w: f64 = w
+            .trim()
+            .parse()
+            .map_err(|_| Error::Invalid(format!("{flag} {text}: bad weight {w:?}")))?;
+        if !(0.0..=1.0).contains(&w) {
+            return Err(Error::Invalid(format!(
+                "{flag} {text}: weight of {name} must be in 0..1, got {w}"
+            )));
+        }
+        out.insert(name.trim().to_string(), w);
+    }
+    Ok(out)
+}
