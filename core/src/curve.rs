@@ -95,6 +95,20 @@ impl Default for Reduction {
 }
 
 impl Reduction {
+    /// The rule with its thresholds divided by `density`: more density, more keys (roughly in
+    /// proportion on speech curves); 1 is the rule itself.
+    pub fn with_density(self, density: f64) -> Reduction {
+        let d = if density.is_finite() && density > 0.0 {
+            density
+        } else {
+            1.0
+        };
+        Reduction {
+            prominence: self.prominence / d,
+            tolerance: self.tolerance / d,
+        }
+    }
+
     /// Dense samples (one per frame, the first at `start_frame`) -> sparse keys whose Hermite curve
     /// rebuilds them within `tolerance`: extrema of enough prominence plus the ends, monotone
     /// (Fritsch-Carlson) slopes from the central difference, then refinement where the curve misses.
@@ -286,6 +300,22 @@ mod tests {
 
     fn close(a: f64, b: f64) -> bool {
         (a - b).abs() < 1e-12
+    }
+
+    #[test]
+    fn more_density_gives_the_reduction_rule_more_keys() {
+        // A SYNTHETIC speech-like curve: two beating sines.
+        let v: Vec<f64> = (0..400)
+            .map(|i| {
+                let t = f64::from(i) / 24.0;
+                0.3 * (7.0 * t).sin() * (1.3 * t).sin().abs() + 0.05 * (23.0 * t).sin()
+            })
+            .collect();
+        let count = |d: f64| Reduction::default().with_density(d).reduce(&v, 0.0).len();
+        assert!(count(0.5) < count(1.0) && count(1.0) < count(2.0));
+        assert_eq!(Reduction::default().with_density(1.0), Reduction::default());
+        // Nonsense densities fall back to the rule itself.
+        assert_eq!(Reduction::default().with_density(0.0), Reduction::default());
     }
 
     #[test]

@@ -12,7 +12,7 @@ use tch::{Device, Kind, Tensor};
 use crate::controls::{self, Slopes};
 use crate::formats::keys::KeyChannel;
 use crate::formats::settings::{Settings, TangentFilter};
-use crate::nets::bundle::{Bundle, BundleHeader, PartHeader, PartNets, SlopeSource};
+use crate::nets::bundle::{Bundle, BundleHeader, KeySource, PartHeader, PartNets, SlopeSource};
 use crate::nets::data::{self, INFER_CHUNK, INFER_OVERLAP};
 use crate::nets::features::{self, FeatureNorm};
 use crate::{Error, Result};
@@ -48,15 +48,18 @@ pub struct InferOptions {
     pub settings: Settings,
     /// Also write the channels that never move in training, as one key at their constant.
     pub constants: bool,
-    /// Where the key frames come from (KeyNet unless asked otherwise).
+    /// Where the key frames come from (the bundle's choice per part unless asked otherwise).
     pub keying: Keying,
 }
 
 /// Where key frames come from.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub enum Keying {
-    /// KeyNet's peaks (the model's own keys).
+    /// Per part, whichever of KeyNet and the reduction rule scored better on the validation take
+    /// (recorded in the bundle).
     #[default]
+    Auto,
+    /// KeyNet's peaks (the model's own keys).
     KeyNet,
     /// The reduction rule on the decoded dense curve (what a dense tool would give: the
     /// comparison KeyNet is measured against).
@@ -154,7 +157,11 @@ impl Model {
                 &opts.settings,
                 opts.start_frame,
                 self.header.config.keys.min_spacing,
-                opts.keying,
+                match (opts.keying, header.keys_from) {
+                    (Keying::Auto, KeySource::Keynet) => Keying::KeyNet,
+                    (Keying::Auto, KeySource::Reduction) => Keying::Reduction,
+                    (keying, _) => keying,
+                },
             ));
         }
         if opts.constants {
@@ -268,6 +275,8 @@ pub fn part_keys(
         settings.key_density.unwrap_or(1.0),
         min_spacing,
     );
+    let reduction =
+        crate::curve::Reduction::default().with_density(settings.key_density.unwrap_or(1.0));
     let tangent = filters.tangent.unwrap_or(match header.slopes {
         SlopeSource::Keynet => TangentFilter::Model,
         SlopeSource::Decoded => TangentFilter::Clamped,
@@ -281,9 +290,11 @@ pub fn part_keys(
             controls::filter_values(&mut values, filters.value.as_ref());
             let n = values.len();
             let mut frames = match keying {
-                Keying::KeyNet => controls::pick_keys(&dense.key_prob[c], threshold, min_spacing),
+                Keying::KeyNet | Keying::Auto => {
+                    controls::pick_keys(&dense.key_prob[c], threshold, min_spacing)
+                }
                 Keying::EveryFrame => (0..n).collect(),
-                Keying::Reduction => crate::curve::Reduction::default()
+                Keying::Reduction => reduction
                     .reduce(&values, 0.0)
                     .iter()
                     .map(|k| k.frame as usize)
@@ -297,12 +308,16 @@ pub fn part_keys(
                     let frames = controls::stepped(&frames, hold, n);
                     controls::stepped_keys(&values, &frames, start_frame)
                 }
-                None if keying == Keying::Reduction && filters.rate.is_none_or(|r| r <= 1) => {
-                    crate::curve::Reduction::default().reduce(&values, start_frame as f64)
+                // The rule's own keys and slopes, unless a rate or a tangent filter asks otherwise.
+                None if keying == Keying::Reduction
+                    && filters.rate.is_none_or(|r| r <= 1)
+                    && filters.tangent.is_none() =>
+                {
+                    reduction.reduce(&values, start_frame as f64)
                 }
                 None => {
                     let tangent = match keying {
-                        Keying::KeyNet => tangent,
+                        Keying::KeyNet | Keying::Auto => tangent,
                         _ => filters.tangent.unwrap_or(TangentFilter::Clamped),
                     };
                     let slopes = Slopes::for_filter(

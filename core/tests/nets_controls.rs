@@ -10,7 +10,8 @@ use audio2rig_core::formats::keys::KeyChannel;
 use audio2rig_core::formats::settings::{
     EmotionKey, EmotionSpec, Filters, Settings, TangentFilter, ValueFilter,
 };
-use audio2rig_core::infer::{InferOptions, Model};
+use audio2rig_core::infer::{InferOptions, Keying, Model};
+use audio2rig_core::nets::bundle::KeySource;
 use audio2rig_core::nets::testing::synthetic_take;
 use audio2rig_core::nets::{Bundle, Silent, TrainConfig, TrainInput, train};
 use tch::Device;
@@ -50,7 +51,12 @@ fn model() -> MutexGuard<'static, (Model, Vec<f32>)> {
         .unwrap_or_else(|poisoned| poisoned.into_inner())
 }
 
+/// Keys by KeyNet (the tests below were written for its keys, which do not depend on the values).
 fn infer(settings: Settings) -> Vec<KeyChannel> {
+    infer_keyed(settings, Keying::KeyNet)
+}
+
+fn infer_keyed(settings: Settings, keying: Keying) -> Vec<KeyChannel> {
     let guard = model();
     let (model, audio) = &*guard;
     model
@@ -59,6 +65,7 @@ fn infer(settings: Settings) -> Vec<KeyChannel> {
             &InferOptions {
                 start_frame: START,
                 settings,
+                keying,
                 ..InferOptions::default()
             },
         )
@@ -118,17 +125,44 @@ fn every_moving_channel_is_keyed_within_the_take() {
 
 #[test]
 fn more_density_more_keys() {
-    let density = |d: f64| {
-        count(&infer(Settings {
-            key_density: Some(d),
-            ..Settings::default()
-        }))
-    };
-    let (half, one, two) = (density(0.5), density(1.0), density(2.0));
-    assert!(
-        half < one && one < two,
-        "0.5 -> {half}, 1 -> {one}, 2 -> {two} keys"
-    );
+    for keying in [Keying::KeyNet, Keying::Reduction] {
+        let density = |d: f64| {
+            count(&infer_keyed(
+                Settings {
+                    key_density: Some(d),
+                    ..Settings::default()
+                },
+                keying,
+            ))
+        };
+        let (half, one, two) = (density(0.5), density(1.0), density(2.0));
+        assert!(
+            half < one && one < two,
+            "{keying:?}: 0.5 -> {half}, 1 -> {one}, 2 -> {two} keys"
+        );
+    }
+}
+
+#[test]
+fn by_default_each_part_is_keyed_the_way_its_bundle_chose_on_validation() {
+    let auto = infer_keyed(Settings::default(), Keying::Auto);
+    let by_keynet = infer_keyed(Settings::default(), Keying::KeyNet);
+    let by_reduction = infer_keyed(Settings::default(), Keying::Reduction);
+    let guard = model();
+    for (i, c) in auto.iter().enumerate() {
+        let part = guard
+            .0
+            .header
+            .parts
+            .iter()
+            .find(|p| p.name == c.part)
+            .unwrap();
+        let want = match part.keys_from {
+            KeySource::Keynet => &by_keynet[i],
+            KeySource::Reduction => &by_reduction[i],
+        };
+        assert_eq!(c, want, "{}: not keyed as the bundle chose", c.name);
+    }
 }
 
 #[test]

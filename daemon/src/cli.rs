@@ -39,6 +39,12 @@ enum Command {
         /// Where the synthetic show, results and plots go.
         #[arg(long, default_value = "audio2rig-demo")]
         out: PathBuf,
+        /// Tiny networks and short schedules (seconds instead of minutes; the tests use it).
+        #[arg(long)]
+        quick: bool,
+        /// No progress bars.
+        #[arg(long)]
+        quiet: bool,
     },
     /// Turn dense takes (FACEGOOD .npy + .wav, Live Link Face CSV) into publish folders.
     #[command(subcommand)]
@@ -204,15 +210,31 @@ fn run(command: Command, device: audio2rig_core::device::DeviceChoice) -> anyhow
     match command {
         Command::Jobs(args) => crate::commands::jobs::run(args)?,
         Command::Models(args) => crate::commands::models::run(args)?,
-        Command::Demo { out } => {
+        Command::Demo { out, quick, quiet } => {
+            crate::train::passive_openmp();
             println!(
                 "audio2rig demo: a SYNTHETIC character (tone syllables, rule-made curves), not real data"
             );
-            let report = crate::demo::run(&crate::demo::DemoOptions {
+            let config = if quick {
+                audio2rig_core::nets::TrainConfig::tiny()
+            } else {
+                audio2rig_core::nets::TrainConfig::default()
+            };
+            let outcome = crate::demo::run(&crate::demo::DemoOptions {
                 out,
+                config,
+                progress: !quiet,
+                device,
                 ..Default::default()
             })?;
-            print!("{}", evaluate::table(&report));
+            println!("{}", crate::train::summary(&outcome.bundle));
+            println!(
+                "model: {}\nkeys for the held-out shot's audio: {} and {}",
+                outcome.model.display(),
+                outcome.keys.display(),
+                outcome.anim.display()
+            );
+            print!("{}", evaluate::table(&outcome.report));
         }
         Command::Import(ImportCommand::Facegood {
             dir,

@@ -1,15 +1,22 @@
 //! `audio2rig demo`: the main job end to end on an embedded default, a small SYNTHETIC character
-//! the project generates itself, so it runs anywhere without data.
+//! the project generates itself, so it runs anywhere without data: publish a show, train the
+//! character's networks on it, key the audio of a shot it never saw, score the key file beside
+//! the baselines.
 
 use std::path::{Path, PathBuf};
 
 use audio2rig_core::audio::write_wav;
 use audio2rig_core::formats::anim::{Anim, AnimChannel};
+use audio2rig_core::formats::{keys, maya_anim};
+use audio2rig_core::infer::{InferOptions, Model};
+use audio2rig_core::nets::TrainConfig;
+use audio2rig_core::nets::bundle::Bundle;
 use audio2rig_core::synthetic::{self, SAMPLE_RATE};
 use audio2rig_core::{Error, Result};
 
 use crate::evaluate::{self, EvalOptions, EvalReport};
 use crate::layout::{Layout, PublishRequest, write_publish};
+use crate::train::{TrainOptions, train};
 
 #[derive(Debug, Clone)]
 pub struct DemoOptions {
@@ -18,6 +25,10 @@ pub struct DemoOptions {
     /// Training shots (one more is made and held out).
     pub shots: usize,
     pub seconds_per_shot: f64,
+    /// The networks' configuration (the full default, or the tiny one of the tests).
+    pub config: TrainConfig,
+    pub progress: bool,
+    pub device: tch::Device,
 }
 
 impl Default for DemoOptions {
@@ -26,6 +37,9 @@ impl Default for DemoOptions {
             out: PathBuf::from("audio2rig-demo"),
             shots: 5,
             seconds_per_shot: 20.0,
+            config: TrainConfig::default(),
+            progress: true,
+            device: tch::Device::Cpu,
         }
     }
 }
@@ -78,9 +92,20 @@ pub fn publish_synthetic_show(root: &Path, shots: usize, seconds: f64) -> Result
         .collect()
 }
 
-/// Runs the demo: a fresh synthetic show under `out`, then the eval of the baselines on its
-/// held-out shot, with plots.
-pub fn run(opts: &DemoOptions) -> Result<EvalReport> {
+/// What the demo made.
+pub struct DemoOutcome {
+    pub bundle: Bundle,
+    pub model: PathBuf,
+    pub keys: PathBuf,
+    pub anim: PathBuf,
+    pub report: EvalReport,
+}
+
+/// Runs the demo: a fresh synthetic show under `out`; the networks trained on all its shots but
+/// the last (the one before it validates); the last shot's audio keyed (a key file and a Maya
+/// .anim under `out/keys`); that key file scored on the held-out shot beside the baselines,
+/// with plots.
+pub fn run(opts: &DemoOptions) -> Result<DemoOutcome> {
     let root = opts.out.join("show");
     if root.exists() {
         std::fs::remove_dir_all(&root).map_err(|e| Error::io(&root, e))?;
@@ -89,12 +114,48 @@ pub fn run(opts: &DemoOptions) -> Result<EvalReport> {
     let test = dirs
         .pop()
         .ok_or_else(|| Error::Invalid("no shots".into()))?;
-    evaluate::run(&EvalOptions {
+    let model = opts.out.join(format!("{CHARACTER}.a2r"));
+    let bundle = train(&TrainOptions {
+        publishes: dirs.clone(),
+        out: model.clone(),
+        character: None,
+        validation: None,
+        config: opts.config.clone(),
+        parent: None,
+        progress: opts.progress,
+        device: opts.device,
+    })?;
+    let keys_dir = opts.out.join("keys");
+    std::fs::create_dir_all(&keys_dir).map_err(|e| Error::io(&keys_dir, e))?;
+    let shot = test.components().rev().nth(4).map_or_else(
+        || "held_out".into(),
+        |c| c.as_os_str().to_string_lossy().to_string(),
+    );
+    let key_path = keys_dir.join(format!("{shot}.keys.json"));
+    let anim_path = keys_dir.join(format!("{shot}.anim"));
+    let inferred = crate::infer::infer_file(
+        &Model::new(&bundle, opts.device)?,
+        &test.join("audio.wav"),
+        &InferOptions {
+            start_frame: 1001,
+            ..InferOptions::default()
+        },
+    )?;
+    keys::write(&key_path, &inferred.keys)?;
+    maya_anim::write_keys(&anim_path, &inferred.keys)?;
+    let report = evaluate::run(&EvalOptions {
         train: dirs,
         test,
         validation: None,
-        predictions: Vec::new(),
+        predictions: vec![key_path.clone()],
         character: None,
         plots: Some(opts.out.join("plots")),
+    })?;
+    Ok(DemoOutcome {
+        bundle,
+        model,
+        keys: key_path,
+        anim: anim_path,
+        report,
     })
 }

@@ -75,9 +75,10 @@ pub struct InferArgs {
     /// Also write the channels that never move in training, at their constant.
     #[arg(long)]
     pub constants: bool,
-    /// Where keys come from: keynet (the model's keys), reduction (the reduction rule on the
-    /// decoded curve, for comparison) or every-frame (the decoded curve baked).
-    #[arg(long, default_value = "keynet")]
+    /// Where keys come from: auto (per face part, whichever scored better on the validation
+    /// take: recorded in the model), keynet (KeyNet's keys), reduction (the reduction rule on the
+    /// decoded curve) or every-frame (the decoded curve baked).
+    #[arg(long, default_value = "auto")]
     pub keying: String,
     /// Also write the dense decoded curves, key probabilities and slopes as JSON (analysis).
     #[arg(long)]
@@ -99,10 +100,13 @@ pub fn run(args: InferArgs, device: tch::Device) -> anyhow::Result<()> {
     let bundle = Bundle::load(&args.model)?;
     let model = Model::new(&bundle, device)?;
     let keying = match args.keying.as_str() {
+        "auto" => Keying::Auto,
         "keynet" => Keying::KeyNet,
         "reduction" => Keying::Reduction,
         "every-frame" => Keying::EveryFrame,
-        other => anyhow::bail!("--keying {other}: expected keynet, reduction or every-frame"),
+        other => {
+            anyhow::bail!("--keying {other}: expected auto, keynet, reduction or every-frame")
+        }
     };
     let inferred = infer_file(
         &model,

@@ -7,7 +7,7 @@ use std::time::Duration;
 use audio2rig_core::character::Character;
 use audio2rig_core::dataset::Take;
 use audio2rig_core::formats::sha256_file;
-use audio2rig_core::nets::bundle::{Bundle, FitReport};
+use audio2rig_core::nets::bundle::{Bundle, FitReport, KeySource};
 use audio2rig_core::nets::{self, Net, Progress, TrainConfig, TrainInput};
 use audio2rig_core::{Error, Result};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
@@ -271,17 +271,23 @@ pub fn summary(bundle: &Bundle) -> String {
         ));
         if let (Some(d), Some(k)) = (&m.dense, &m.keys) {
             out.push_str(&format!(
-                "; dense skill {:.3} corr {:.3}; keys skill {:.3} corr {:.3} jitter {:.2} key_f1 \
-                 {:.3} key_ratio {:.2} (reduction rule on dense: key_f1 {:.3} key_ratio {:.2})",
-                d.skill,
-                d.corr,
+                "; KeyNet keys: skill {:.3} corr {:.3} jitter {:.2} key_f1 {:.3} key_ratio {:.2}; \
+                 reduction rule on the decoded curve: skill {:.3} corr {:.3} jitter {:.2} key_f1 \
+                 {:.3} key_ratio {:.2}; key files keyed by {}",
                 k.skill,
                 k.corr,
                 k.jitter_ratio,
                 k.key_f1,
                 k.key_count_ratio,
+                d.skill,
+                d.corr,
+                d.jitter_ratio,
                 d.key_f1,
-                d.key_count_ratio
+                d.key_count_ratio,
+                match p.keys_from {
+                    KeySource::Keynet => "KeyNet",
+                    KeySource::Reduction => "the reduction rule",
+                }
             ));
         }
         if let Some(e) = &m.emotion {

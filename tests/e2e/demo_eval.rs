@@ -5,17 +5,41 @@ use std::path::Path;
 use audio2rig_core::formats::{anim, keys};
 use audio2rig_tests::run_ok;
 
-/// The demo publishes a synthetic show and scores the baselines; it says the data is synthetic.
+/// The demo publishes a synthetic show, trains the networks (tiny ones here), keys the held-out
+/// shot's audio and scores that key file beside the baselines; it says the data is synthetic.
 #[test]
 fn demo_runs_end_to_end_and_says_it_is_synthetic() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("demo");
-    let output = run_ok(&["demo", "--out", out.to_str().unwrap()]);
+    let output = run_ok(&["demo", "--quick", "--quiet", "--out", out.to_str().unwrap()]);
     let stdout = String::from_utf8_lossy(&output.stdout);
     assert!(stdout.contains("SYNTHETIC"), "{stdout}");
     assert!(stdout.contains("ridge"), "{stdout}");
+    assert!(stdout.contains("sh060.keys.json"), "{stdout}");
     let plots: Vec<_> = std::fs::read_dir(out.join("plots")).unwrap().collect();
     assert!(!plots.is_empty(), "the demo draws its plots");
+    // A real key file on the model's channels, sparse, covering the held-out shot.
+    let file = keys::read(&out.join("keys/sh060.keys.json")).unwrap();
+    let truth = anim::read(&out.join("show/sq010/sh060/publish/anim/synthetic_sam/v001/anim.json"))
+        .unwrap();
+    assert_eq!(file.start_frame, truth.start_frame);
+    assert!((file.end_frame - truth.end_frame).abs() <= 1);
+    assert!(
+        file.channels
+            .iter()
+            .any(|c| c.name == "jaw_ctrl.translateY")
+    );
+    let frames = (file.end_frame - file.start_frame + 1) as usize;
+    for c in &file.channels {
+        assert!(
+            c.keys.len() >= 2 && c.keys.len() < frames,
+            "{}: {} keys",
+            c.name,
+            c.keys.len()
+        );
+    }
+    assert!(out.join("keys/sh060.anim").is_file());
+    assert!(out.join("synthetic_sam.a2r").is_file());
 }
 
 /// A key file holding the held-out truth scores skill 1; the ridge baseline beats the mean pose
@@ -24,7 +48,7 @@ fn demo_runs_end_to_end_and_says_it_is_synthetic() {
 fn eval_scores_a_key_file_beside_the_baselines() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("demo");
-    run_ok(&["demo", "--out", out.to_str().unwrap()]);
+    run_ok(&["demo", "--quick", "--quiet", "--out", out.to_str().unwrap()]);
     let show = out.join("show/sq010");
     let test = show.join("sh060/publish/anim/synthetic_sam/v001");
     let truth = anim::read(&test.join("anim.json")).unwrap();

@@ -103,6 +103,17 @@ pub enum SlopeSource {
     Decoded,
 }
 
+/// Where a part's key frames come from by default.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum KeySource {
+    /// KeyNet's peaks.
+    #[default]
+    Keynet,
+    /// The reduction rule on the decoded curve.
+    Reduction,
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct PartHeader {
     pub name: String,
@@ -119,6 +130,10 @@ pub struct PartHeader {
     /// that the key count matches the truth's.
     pub key_threshold: f64,
     pub slopes: SlopeSource,
+    /// The keying whose key-file curves scored better on the validation take (bundles written
+    /// before this field key by KeyNet).
+    #[serde(default)]
+    pub keys_from: KeySource,
     pub metrics: PartMetrics,
 }
 

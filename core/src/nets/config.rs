@@ -320,7 +320,14 @@ impl Default for AudioNetConfig {
             batch: 16,
             epoch_fraction: 1.0,
             augment: Augment::default(),
-            schedule: Schedule::default(),
+            // On FACEGOOD the validation score is noisy from epoch to epoch: patience 8 stopped
+            // one fold at epoch 11 (held-out skill 0.17); patience 16 over 80 epochs reached 0.26
+            // there and raised the two folds' mean jitter from 0.36 to 0.58 (docs/networks.md).
+            schedule: Schedule {
+                epochs: 80,
+                patience: 16,
+                ..Schedule::default()
+            },
         }
     }
 }

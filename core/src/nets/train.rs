@@ -14,9 +14,9 @@ use tch::nn::OptimizerConfig;
 use tch::{Device, Kind, Tensor, nn};
 
 use super::bundle::{
-    Bundle, BundleHeader, EmotionProbe, FORMAT, FORMAT_VERSION, FitReport, ManifestEntry,
-    ParentRef, PartHeader, PartMetrics, PartNets, PartTraining, SkippedPart, SlopeSource, Summary,
-    TrainingSummary,
+    Bundle, BundleHeader, EmotionProbe, FORMAT, FORMAT_VERSION, FitReport, KeySource,
+    ManifestEntry, ParentRef, PartHeader, PartMetrics, PartNets, PartTraining, SkippedPart,
+    SlopeSource, Summary, TrainingSummary,
 };
 use super::config::{Augment, KeyLoss, Schedule, TrainConfig};
 use super::data::{self, INFER_CHUNK, INFER_OVERLAP, Rng, TakeTensors};
@@ -491,6 +491,7 @@ fn train_part(
     let mut audio_report = None;
     let mut keys_report = None;
     let mut key_threshold = 0.5;
+    let mut keys_from = KeySource::Keynet;
     let mut slopes = SlopeSource::Keynet;
     let mut metrics_out = PartMetrics {
         validation_take: tensors[val_index].name.clone(),
@@ -660,6 +661,7 @@ fn train_part(
             has_key_net: true,
             key_threshold,
             slopes,
+            keys_from,
             metrics: PartMetrics::default(),
         };
         let dense = part_dense(
@@ -680,6 +682,13 @@ fn train_part(
         let (summary_dense, summary_keys, rebuild_k, rebuild_d, chosen) =
             validation_metrics(&dense, &header, val, ctx, kc.min_spacing);
         slopes = chosen;
+        // The key file should be the better of the two on held-out audio: KeyNet's keys, or the
+        // reduction rule on the decoded curve (docs/networks.md has the FACEGOOD comparison).
+        keys_from = if summary_dense.skill > summary_keys.skill {
+            KeySource::Reduction
+        } else {
+            KeySource::Keynet
+        };
         metrics_out.dense = Some(summary_dense);
         metrics_out.keys = Some(summary_keys);
         metrics_out.rebuild_skill_keynet = Some(rebuild_k);
@@ -733,6 +742,7 @@ fn train_part(
         has_key_net: has_audio,
         key_threshold,
         slopes,
+        keys_from,
         metrics: metrics_out,
     };
     let blobs = nets.save(has_audio, has_audio)?;
