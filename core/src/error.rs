@@ -21,6 +21,9 @@ pub enum Error {
     /// Bad arguments or data not tied to a single file.
     #[error("{0}")]
     Invalid(String),
+    /// Training stopped because its caller asked (see `nets::Progress::stop`); says where.
+    #[error("training stopped at {0}")]
+    Stopped(String),
     #[error("libtorch: {0}")]
     Torch(#[from] tch::TchError),
 }

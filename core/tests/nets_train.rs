@@ -28,24 +28,25 @@ fn character() -> Character {
     Character::new("synthetic_sam", 24.0)
 }
 
+/// Training from scratch on `takes` with the tiny config, the last take validating.
+fn input<'a>(character: &'a Character, takes: &'a [Take]) -> TrainInput<'a> {
+    TrainInput {
+        character,
+        takes,
+        publish_sha256: vec!["0".repeat(64); takes.len()],
+        validation: None,
+        config: config(),
+        parent: None,
+        device: Device::Cpu,
+    }
+}
+
 fn trained() -> &'static Bundle {
     static BUNDLE: OnceLock<Bundle> = OnceLock::new();
     BUNDLE.get_or_init(|| {
         let takes = takes();
         let character = character();
-        train(
-            &TrainInput {
-                character: &character,
-                takes: &takes,
-                publish_sha256: vec!["0".repeat(64); takes.len()],
-                validation: None,
-                config: config(),
-                parent: None,
-                device: Device::Cpu,
-            },
-            &mut Silent,
-        )
-        .unwrap()
+        train(&input(&character, &takes), &mut Silent).unwrap()
     })
 }
 
@@ -193,4 +194,27 @@ fn incremental_training_starts_from_the_parents_weights() {
         );
         assert!(cc.epochs <= pc.epochs.div_ceil(2));
     }
+}
+
+/// A progress that asks to stop after a number of epochs (the daemon's shutdown).
+struct StopAfter(usize);
+
+impl audio2rig_core::nets::Progress for StopAfter {
+    fn epoch(&mut self, _: &str, _: audio2rig_core::nets::Net, _: usize, _: f64, _: f64, _: f64) {
+        self.0 = self.0.saturating_sub(1);
+    }
+    fn stop(&mut self) -> bool {
+        self.0 == 0
+    }
+}
+
+#[test]
+fn training_stops_when_its_progress_asks() {
+    let takes = takes();
+    let character = character();
+    let err = train(&input(&character, &takes), &mut StopAfter(2)).unwrap_err();
+    assert!(
+        matches!(&err, audio2rig_core::Error::Stopped(at) if at.contains("epoch 3")),
+        "{err}"
+    );
 }

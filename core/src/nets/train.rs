@@ -54,6 +54,11 @@ pub trait Progress {
     }
     fn finish(&mut self, _part: &str, _net: Net, _report: &FitReport) {}
     fn message(&mut self, _text: &str) {}
+    /// Asked before every epoch: `true` stops training, which then returns [`Error::Stopped`]
+    /// (the daemon stops this way when it shuts down). Never, by default.
+    fn stop(&mut self) -> bool {
+        false
+    }
 }
 
 /// Progress that goes nowhere.
@@ -902,6 +907,12 @@ fn fit(
     };
     let mut t = 0usize;
     for epoch in 0..epochs {
+        if progress.stop() {
+            return Err(Error::Stopped(format!(
+                "part {part}, {net}, epoch {}",
+                epoch + 1
+            )));
+        }
         let progress_frac = epoch as f64 / epochs.max(1) as f64;
         let f = schedule.final_lr_fraction;
         opt.set_lr(
