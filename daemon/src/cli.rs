@@ -137,6 +137,8 @@ pub fn main() -> ExitCode {
     let cli = Cli::parse();
     init_logging(cli.verbose, cli.log_json);
     if let Command::Daemon(args) = &cli.command {
+        // The daemon trains and infers with libtorch: passive OpenMP threads, as for `train`.
+        crate::train::passive_openmp();
         // Its own runtime; the local offset is read while the process has one thread.
         return run_daemon(&args.config, cli.device);
     }

@@ -1,27 +1,25 @@
 //! The daemon's calls into learning: train a character's model from its takes (optionally
 //! fine-tuning a parent bundle), load a bundle, and key a WAV with it. Everything the daemon knows
-//! about models goes through the three functions here, so swapping what learns is this module.
+//! about models goes through the three functions here.
 //!
-//! INTERIM: until the networks of the learning core (C-VAE, AudioNet, KeyNet; DESIGN.md) are
-//! committed, this trains a small linear model: per channel, ridge regression from the log-mel
-//! bands (pooled over +-40 ms around each frame) to the value, keys by the reduction rule. It is a
-//! real model that learns from the data (not a stand-in that returns fixed keys), so the daemon's
-//! tests exercise real training, the gate and real key files, but its quality is that of a
-//! baseline. Emotion conditioning, the rate and tangent filters and stepped keys are not applied
-//! by it.
+//! They run the learning core's networks (C-VAE, AudioNet and KeyNet per face part; DESIGN.md):
+//! [`train`] is `audio2rig_core::nets::train` with a config chosen by the effort, [`load`] reads
+//! a model bundle, and [`infer`] is the same inference as `audio2rig infer` (emotion, key density,
+//! the rate, value and tangent filters, smoothing and stepped keys all applied by the core).
 
 use std::collections::BTreeMap;
+use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use audio2rig_core::audio::{Audio, MelConfig, MelExtractor, frame_windows};
+use audio2rig_core::audio::Audio;
 use audio2rig_core::character::Character;
-use audio2rig_core::curve::Reduction;
-use audio2rig_core::dataset::{Take, moving_channels};
+use audio2rig_core::dataset::Take;
 use audio2rig_core::device::DeviceChoice;
-use audio2rig_core::formats::keys::{AudioRef, KeyChannel, KeyFile, ModelRef};
+use audio2rig_core::formats::keys::{KeyFile, ModelRef};
 use audio2rig_core::formats::settings::Settings;
-use audio2rig_core::synthetic::gaussian_smooth;
-use serde::{Deserialize, Serialize};
+use audio2rig_core::infer::{InferOptions, Model as Nets};
+use audio2rig_core::nets::config::Schedule;
+use audio2rig_core::nets::{self, Bundle, Progress, TrainConfig, TrainInput};
 
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
@@ -49,388 +47,440 @@ pub struct TrainRequest<'a> {
     /// The active model's bundle: fine-tune from it (incremental retraining); `None` trains from
     /// scratch (the first model, the nightly full retrain).
     pub parent: Option<&'a [u8]>,
-    /// `quick`, `normal` or `full` (config `training.effort`), and an optional step count.
+    /// `quick`, `normal` or `full` (config `training.effort`), and an optional cap on the
+    /// epochs of every network.
     pub effort: &'a str,
     pub steps: Option<u32>,
     /// Where the networks run.
     pub device: DeviceChoice,
-    /// Set when the daemon shuts down: training stops at its next check.
+    /// Set when the daemon shuts down: training stops before its next epoch.
     pub cancel: &'a AtomicBool,
 }
 
 /// A trained candidate.
 pub struct Trained {
     pub bundle: Vec<u8>,
-    /// Held-out skill (DESIGN.md's metric); the gate reads it.
+    /// Held-out skill (DESIGN.md's metric) of the key file's curves; the gate reads it.
     pub skill: f64,
     /// Other metrics and notes, kept with the model.
     pub metrics: BTreeMap<String, serde_json::Value>,
 }
 
 /// The model kind this engine writes, recorded in every manifest.
-pub const ENGINE: &str = "linear-interim-1";
+pub const ENGINE: &str = "nets-1";
+
+/// The training config of an effort: `quick` is the core's tiny config (tests, smoke runs),
+/// `full` the measured defaults, `normal` the default networks on schedules half as long
+/// (epochs and patience). `steps` caps every network's epochs.
+pub fn train_config(effort: &str, steps: Option<u32>) -> Result<TrainConfig> {
+    let mut config = match effort {
+        "quick" => TrainConfig::tiny(),
+        "full" => TrainConfig::default(),
+        "normal" => {
+            let mut c = TrainConfig::default();
+            for s in schedules(&mut c) {
+                s.epochs = s.epochs.div_ceil(2);
+                s.patience = s.patience.div_ceil(2);
+            }
+            c
+        }
+        other => {
+            return Err(EngineError::Invalid(format!(
+                "training effort {other:?}: expected quick, normal or full"
+            )));
+        }
+    };
+    if let Some(steps) = steps {
+        for s in schedules(&mut config) {
+            s.epochs = s.epochs.min(steps.max(1) as usize);
+        }
+    }
+    Ok(config)
+}
+
+fn schedules(c: &mut TrainConfig) -> [&mut Schedule; 3] {
+    [
+        &mut c.cvae.schedule,
+        &mut c.audio.schedule,
+        &mut c.keys.schedule,
+    ]
+}
+
+/// Stops the core's training when the daemon's cancel flag is set (asked before every epoch).
+struct Cancel<'a>(&'a AtomicBool);
+
+impl Progress for Cancel<'_> {
+    fn message(&mut self, text: &str) {
+        tracing::info!("{text}");
+    }
+
+    fn stop(&mut self) -> bool {
+        self.0.load(Ordering::Relaxed)
+    }
+}
 
 pub fn train(req: &TrainRequest<'_>) -> Result<Trained> {
-    let takes: Vec<&Take> = req.takes.iter().filter(|t| !t.audio.is_empty()).collect();
-    if takes.is_empty() {
+    let Some(validation) = req.takes.iter().rposition(|t| !t.audio.is_empty()) else {
         return Err(EngineError::Invalid(
             "no take with audio to learn from".into(),
         ));
-    }
-    let owned: Vec<Take> = takes.iter().map(|t| (*t).clone()).collect();
-    let channels: Vec<(String, String)> = moving_channels(&owned)
-        .into_iter()
-        .filter_map(|c| {
-            req.character
-                .part_of(&c)
-                .map(|p| (c.clone(), p.name.clone()))
-        })
-        .collect();
-    if channels.is_empty() {
+    };
+    if req.takes.len() < 2 {
         return Err(EngineError::Invalid(format!(
-            "no moving channel of the takes belongs to a face part of {}",
-            req.character.name
+            "training needs at least two takes (one validates), got {}",
+            req.takes.len()
         )));
     }
-    let lambda = match req.effort {
-        "quick" => 1.0,
-        _ => 0.3,
-    };
-    let mut mel = MelExtractor::new(&MelConfig::default())?;
-    let mut data = Vec::new();
-    for take in &takes {
-        if req.cancel.load(Ordering::Relaxed) {
-            return Err(EngineError::Cancelled);
-        }
-        let features = take_features(&mut mel, take);
-        let targets: Vec<Vec<f64>> = channels
-            .iter()
-            .map(|(c, _)| match take.channel_index(c) {
-                Some(i) => take.values[i].clone(),
-                None => vec![f64::NAN; take.frame_count()],
-            })
-            .collect();
-        data.push((features, targets));
-    }
-    // Held-out skill on the last take (by name) when there are two or more; then refit on all.
-    let skill = if data.len() >= 2 {
-        let (held, fit) = data.split_last().expect("two or more");
-        let model = fit_linear(fit, &channels, lambda)?;
-        holdout_skill(&model, held, fit)
-    } else {
-        f64::NAN
-    };
-    if req.cancel.load(Ordering::Relaxed) {
-        return Err(EngineError::Cancelled);
-    }
-    let mut model = fit_linear(&data, &channels, lambda)?;
-    model.character = req.character.name.clone();
-    model.fps = takes[0].fps;
-    let bundle = serde_json::to_vec(&model).map_err(|e| EngineError::Bundle(e.to_string()))?;
+    let config = train_config(req.effort, req.steps)?;
+    let device = req.device.resolve()?;
     let mut metrics = BTreeMap::new();
-    metrics.insert("engine".into(), ENGINE.into());
-    metrics.insert("takes".into(), data.len().into());
-    metrics.insert("channels".into(), channels.len().into());
-    metrics.insert("fine_tuned".into(), req.parent.is_some().into());
-    let skill = if skill.is_finite() {
-        skill
-    } else {
-        // One take: nothing held out; the training fit stands in (said so in the metrics).
-        metrics.insert("skill_on".into(), "training take (no held-out take)".into());
-        holdout_skill(&model, &data[0], &data)
+    // A parent this build cannot read (an interim-engine model, a damaged bundle) must not block
+    // retraining for ever: the character is trained from scratch, and the metrics say why.
+    let parent = match req.parent.map(read_bundle) {
+        Some(Ok(b)) => Some(b),
+        Some(Err(e)) => {
+            tracing::warn!("the active model cannot be fine-tuned, training from scratch: {e}");
+            metrics.insert("parent_unreadable".into(), e.to_string().into());
+            None
+        }
+        None => None,
     };
+    if let Some(p) = &parent
+        && p.header.character.name != req.character.name
+    {
+        return Err(EngineError::Invalid(format!(
+            "the parent model is for character {:?}, the takes for {:?}",
+            p.header.character.name, req.character.name
+        )));
+    }
+    let bundle = nets::train(
+        &TrainInput {
+            character: req.character,
+            takes: req.takes,
+            publish_sha256: req.publish_sha256.to_vec(),
+            validation: Some(validation),
+            config,
+            parent: parent.as_ref(),
+            device,
+        },
+        &mut Cancel(req.cancel),
+    )
+    .map_err(|e| match e {
+        audio2rig_core::Error::Stopped(_) => EngineError::Cancelled,
+        audio2rig_core::Error::Invalid(m) => EngineError::Invalid(m),
+        other => EngineError::Core(other),
+    })?;
+    let h = &bundle.header;
+    let skill = validation_skill(h);
+    metrics.insert("engine".into(), ENGINE.into());
+    metrics.insert("effort".into(), req.effort.into());
+    metrics.insert("bundle_id".into(), h.id.clone().into());
+    metrics.insert("takes".into(), h.manifest.len().into());
+    metrics.insert(
+        "validation_take".into(),
+        req.takes[validation].name.clone().into(),
+    );
+    metrics.insert("fine_tuned".into(), h.training.incremental.into());
+    metrics.insert("training_seconds".into(), h.training.seconds.into());
+    metrics.insert(
+        "channels".into(),
+        h.parts
+            .iter()
+            .map(|p| p.channels.len())
+            .sum::<usize>()
+            .into(),
+    );
+    metrics.insert(
+        "parts".into(),
+        h.parts
+            .iter()
+            .map(|p| (p.name.clone(), json(&p.metrics)))
+            .collect::<serde_json::Map<_, _>>()
+            .into(),
+    );
+    metrics.insert("training".into(), json(&h.training));
+    if !h.skipped_parts.is_empty() {
+        metrics.insert(
+            "skipped_parts".into(),
+            h.skipped_parts
+                .iter()
+                .map(|s| (s.name.clone(), s.reason.clone().into()))
+                .collect::<serde_json::Map<_, _>>()
+                .into(),
+        );
+    }
     Ok(Trained {
-        bundle,
+        bundle: bundle.to_bytes()?,
         skill,
         metrics,
     })
 }
 
-/// A loaded model, ready to key WAVs. Cheap to share between threads.
-#[derive(Debug)]
+/// A serialisable value as JSON (null if it cannot be).
+fn json<T: serde::Serialize>(value: &T) -> serde_json::Value {
+    serde_json::to_value(value).unwrap_or_default()
+}
+
+/// The gate's skill: the validation skill of the key file's curves (KeyNet's keys; the dense
+/// decoded curve for a part without them) of every trained part, as a mean weighted by the
+/// parts' channel counts (channel-weighted). Every part is scored on the same validation take,
+/// so weighting by frames would weight them all alike; by channels, each animated channel counts
+/// once. A part whose skill is not a number (a validation take on which it never moves) is left
+/// out; NaN when no part has a skill (the gate refuses it).
+pub fn validation_skill(h: &nets::bundle::BundleHeader) -> f64 {
+    let (mut sum, mut weight) = (0.0, 0.0);
+    for p in &h.parts {
+        let summary = p.metrics.keys.as_ref().or(p.metrics.dense.as_ref());
+        if let Some(s) = summary
+            && s.skill.is_finite()
+        {
+            let w = p.channels.len() as f64;
+            sum += w * s.skill;
+            weight += w;
+        }
+    }
+    if weight > 0.0 { sum / weight } else { f64::NAN }
+}
+
+/// A bundle from bytes, with a clear word for a model of the interim linear engine that preceded
+/// the networks (a JSON document, where a bundle starts with its magic bytes).
+fn read_bundle(bytes: &[u8]) -> Result<Bundle> {
+    if bytes.first() == Some(&b'{') {
+        let format = serde_json::from_slice::<serde_json::Value>(bytes)
+            .ok()
+            .and_then(|v| v.get("format")?.as_str().map(String::from));
+        if let Some(format) = format {
+            return Err(EngineError::Bundle(format!(
+                "it is a model of the interim linear engine ({format:?}), which this build no \
+                 longer runs; the character is trained again (a new publish or the nightly \
+                 retrain)"
+            )));
+        }
+    }
+    Bundle::from_bytes(bytes).map_err(|e| EngineError::Bundle(e.to_string()))
+}
+
+/// A loaded model, ready to key WAVs. Shared between threads: libtorch's tensors are not `Sync`,
+/// so the networks sit behind a mutex (one inference at a time per model; a 49 s line takes
+/// ~0.15 s on a CPU).
 pub struct Model {
-    linear: Linear,
+    nets: Mutex<Nets>,
     id: String,
+    character: String,
+}
+
+impl std::fmt::Debug for Model {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Model")
+            .field("id", &self.id)
+            .field("character", &self.character)
+            .finish_non_exhaustive()
+    }
 }
 
 impl Model {
-    /// The model's content id (key files name it).
+    /// The model's content id (the bundle's id; key files name it).
     pub fn id(&self) -> &str {
         &self.id
     }
 }
 
-pub fn load(bytes: &[u8], _device: DeviceChoice) -> Result<Model> {
-    let linear: Linear =
-        serde_json::from_slice(bytes).map_err(|e| EngineError::Bundle(e.to_string()))?;
-    if linear.format != ENGINE {
-        return Err(EngineError::Bundle(format!(
-            "its format is {:?}, this build reads {ENGINE:?}",
-            linear.format
-        )));
-    }
-    let id = format!(
-        "{}-{}",
-        linear.character,
-        &audio2rig_core::formats::sha256_bytes(bytes)[..16]
-    );
-    Ok(Model { linear, id })
+pub fn load(bytes: &[u8], device: DeviceChoice) -> Result<Model> {
+    let bundle = read_bundle(bytes)?;
+    let nets =
+        Nets::new(&bundle, device.resolve()?).map_err(|e| EngineError::Bundle(e.to_string()))?;
+    Ok(Model {
+        id: bundle.header.id.clone(),
+        character: bundle.header.character.name.clone(),
+        nets: Mutex::new(nets),
+    })
 }
 
 /// What to key.
 pub struct InferRequest<'a> {
+    /// The character the drop is for (the model must be its model).
     pub character: &'a Character,
+    /// The decoded WAV (16 kHz mono).
     pub audio: &'a Audio,
     pub settings: &'a Settings,
     pub audio_sha256: &'a str,
+    /// The model as the key file names it (the model store's id and version).
     pub model: ModelRef,
 }
 
 pub fn infer(model: &Model, req: &InferRequest<'_>) -> Result<KeyFile> {
-    let m = &model.linear;
-    let fps = req.character.fps;
-    let seconds = req.audio.duration_seconds();
-    let n = ((seconds * fps).floor() as usize).max(1);
-    let mut mel = MelExtractor::new(&MelConfig::default())?;
-    let logmel = mel.compute(&req.audio.samples);
-    let windows = frame_windows(&logmel, fps, n, 0.0, CONTEXT);
-    let features = pool(&windows, n, logmel.bands);
-    let density = req.settings.key_density.unwrap_or(1.0).max(1e-3);
-    let reduction = Reduction {
-        prominence: 0.02 / density,
-        tolerance: 0.02 / density,
-    };
-    let value_filter = req.settings.filters.as_ref().and_then(|f| f.value.clone());
-    let mut channels = Vec::new();
-    for c in &m.channels {
-        let mut values: Vec<f64> = features.iter().map(|x| c.predict(m, x)).collect();
-        let part_smooth = req
-            .character
-            .parts
-            .iter()
-            .find(|p| p.name == c.part)
-            .map_or(0.0, |p| p.smooth);
-        let sigma = req
-            .settings
-            .smooth
-            .get(&c.part)
-            .copied()
-            .unwrap_or(part_smooth.max(1.0));
-        values = gaussian_smooth(&values, sigma);
-        if let Some(f) = &value_filter {
-            values.iter_mut().for_each(|v| *v = f.apply(*v));
-        }
-        let keys = reduction.reduce(&values, 0.0);
-        if !keys.is_empty() {
-            channels.push(KeyChannel {
-                name: c.name.clone(),
-                part: c.part.clone(),
-                keys,
-            });
-        }
+    if model.character != req.character.name {
+        return Err(EngineError::Invalid(format!(
+            "model {} is for character {:?}, not {:?}",
+            model.id, model.character, req.character.name
+        )));
     }
-    Ok(KeyFile {
-        fps,
+    let opts = InferOptions {
         start_frame: 0,
-        end_frame: n as i64 - 1,
-        character: req.character.name.clone(),
-        model: req.model.clone(),
-        audio: AudioRef {
-            sha256: req.audio_sha256.to_string(),
-        },
+        frames: None,
         settings: req.settings.clone(),
-        channels,
-    })
+        constants: false,
+        keying: Default::default(),
+    };
+    // A panic in another inference leaves the networks as they were: the poison is ignored.
+    let nets = model.nets.lock().unwrap_or_else(|e| e.into_inner());
+    Ok(crate::infer::key_file(
+        &nets,
+        &req.audio.samples,
+        req.audio_sha256.to_string(),
+        req.model.clone(),
+        &opts,
+    )?)
 }
 
-/// Mel frames each side of a frame's centre that are pooled (+-40 ms).
-const CONTEXT: usize = 4;
+#[cfg(test)]
+mod tests {
+    use super::*;
 
-#[derive(Debug, Serialize, Deserialize)]
-struct Linear {
-    format: String,
-    character: String,
-    fps: f64,
-    feature_mean: Vec<f64>,
-    feature_std: Vec<f64>,
-    channels: Vec<LinearChannel>,
-}
-
-#[derive(Debug, Serialize, Deserialize)]
-struct LinearChannel {
-    name: String,
-    part: String,
-    bias: f64,
-    weights: Vec<f64>,
-}
-
-impl LinearChannel {
-    fn predict(&self, m: &Linear, x: &[f64]) -> f64 {
-        self.bias
-            + x.iter()
-                .zip(&m.feature_mean)
-                .zip(&m.feature_std)
-                .zip(&self.weights)
-                .map(|(((x, mu), sd), w)| (x - mu) / sd * w)
-                .sum::<f64>()
+    #[test]
+    fn efforts_map_to_configs_and_steps_cap_the_epochs() {
+        assert_eq!(train_config("quick", None).unwrap(), TrainConfig::tiny());
+        assert_eq!(train_config("full", None).unwrap(), TrainConfig::default());
+        let normal = train_config("normal", None).unwrap();
+        let full = TrainConfig::default();
+        assert!(normal.audio.schedule.epochs < full.audio.schedule.epochs);
+        assert_eq!(normal.audio.encoder, full.audio.encoder);
+        let capped = train_config("full", Some(3)).unwrap();
+        assert_eq!(capped.cvae.schedule.epochs, 3);
+        assert_eq!(capped.keys.schedule.epochs, 3);
+        assert!(matches!(
+            train_config("huge", None),
+            Err(EngineError::Invalid(_))
+        ));
     }
-}
 
-fn take_features(mel: &mut MelExtractor, take: &Take) -> Vec<Vec<f64>> {
-    let logmel = mel.compute(&take.audio);
-    let windows = frame_windows(
-        &logmel,
-        take.fps,
-        take.frame_count(),
-        take.audio_offset_seconds(),
-        CONTEXT,
-    );
-    pool(&windows, take.frame_count(), logmel.bands)
-}
+    #[test]
+    fn an_interim_or_damaged_bundle_is_refused_clearly() {
+        let interim = br#"{"format": "linear-interim-1", "character": "sam"}"#;
+        let e = load(interim, DeviceChoice::Cpu).unwrap_err();
+        assert!(
+            matches!(&e, EngineError::Bundle(m) if m.contains("interim linear engine")),
+            "{e}"
+        );
+        let e = load(b"not a model at all", DeviceChoice::Cpu).unwrap_err();
+        assert!(
+            matches!(&e, EngineError::Bundle(m) if m.contains("magic")),
+            "{e}"
+        );
+    }
 
-/// `[frame][band]`: the mean of each band over the window.
-fn pool(windows: &[f32], frames: usize, bands: usize) -> Vec<Vec<f64>> {
-    let width = 2 * CONTEXT + 1;
-    (0..frames)
-        .map(|f| {
-            let w = &windows[f * width * bands..(f + 1) * width * bands];
-            (0..bands)
-                .map(|b| {
-                    (0..width).map(|k| f64::from(w[k * bands + b])).sum::<f64>() / width as f64
-                })
-                .collect()
+    fn takes() -> Vec<Take> {
+        use audio2rig_core::nets::testing::synthetic_take;
+        vec![
+            synthetic_take(1, 5.0, 24.0, 1001, 0.0).unwrap(),
+            synthetic_take(2, 5.0, 24.0, 1001, 0.0).unwrap(),
+        ]
+    }
+
+    fn request<'a>(
+        character: &'a Character,
+        takes: &'a [Take],
+        shas: &'a [String],
+        cancel: &'a AtomicBool,
+    ) -> TrainRequest<'a> {
+        TrainRequest {
+            character,
+            takes,
+            publish_sha256: shas,
+            parent: None,
+            effort: "quick",
+            steps: None,
+            device: DeviceChoice::Cpu,
+            cancel,
+        }
+    }
+
+    /// The quick effort trains the networks on a SYNTHETIC character: a finite held-out skill
+    /// for the gate, a bundle that loads, and a key file with keys on the trained channels.
+    #[test]
+    fn trains_loads_and_keys_a_wav() {
+        let character = Character::new("sam", 24.0);
+        let takes = takes();
+        let shas = vec!["0".repeat(64); takes.len()];
+        let cancel = AtomicBool::new(false);
+        let trained = train(&request(&character, &takes, &shas, &cancel)).unwrap();
+        assert!(trained.skill.is_finite(), "skill {}", trained.skill);
+        assert_eq!(trained.metrics["engine"], ENGINE);
+        assert!(trained.metrics["parts"].get("mouth").is_some());
+        let model = load(&trained.bundle, DeviceChoice::Cpu).unwrap();
+
+        // An incremental retrain fine-tunes from the bundle's bytes.
+        let child = train(&TrainRequest {
+            parent: Some(&trained.bundle),
+            ..request(&character, &takes, &shas, &cancel)
         })
-        .collect()
-}
+        .unwrap();
+        assert_eq!(child.metrics["fine_tuned"], true);
+        let parent = Bundle::from_bytes(&child.bundle).unwrap().header.parent;
+        assert_eq!(parent.map(|p| p.id), Some(model.id().to_string()));
 
-type TakeData = (Vec<Vec<f64>>, Vec<Vec<f64>>);
+        let audio = Audio {
+            samples: takes[0].audio.clone(),
+            sample_rate: 16_000,
+            source_rate: 16_000,
+            source_channels: 1,
+        };
+        let settings = Settings {
+            key_density: Some(0.5),
+            ..Settings::default()
+        };
+        let model_ref = ModelRef {
+            id: model.id().to_string(),
+            version: 1,
+        };
+        let key = |character: &Character| {
+            infer(
+                &model,
+                &InferRequest {
+                    character,
+                    audio: &audio,
+                    settings: &settings,
+                    audio_sha256: &"1".repeat(64),
+                    model: model_ref.clone(),
+                },
+            )
+        };
+        let keys = key(&character).unwrap();
+        assert_eq!(keys.model, model_ref);
+        assert_eq!(keys.character, "sam");
+        assert_eq!(keys.settings, settings);
+        assert_eq!(keys.end_frame + 1, (5.0 * 24.0) as i64);
+        assert!(
+            keys.channels
+                .iter()
+                .any(|c| c.part == "mouth" && !c.keys.is_empty())
+        );
+        // Another character's drop is not keyed with sam's model.
+        let e = key(&Character::new("bob", 24.0)).unwrap_err();
+        assert!(matches!(e, EngineError::Invalid(_)), "{e}");
+    }
 
-// Matrix code reads best with indices.
-#[allow(clippy::needless_range_loop)]
-fn fit_linear(data: &[TakeData], channels: &[(String, String)], lambda: f64) -> Result<Linear> {
-    let dims = data
-        .first()
-        .and_then(|(x, _)| x.first())
-        .map_or(0, Vec::len);
-    let rows: Vec<&Vec<f64>> = data.iter().flat_map(|(x, _)| x).collect();
-    if rows.len() < 2 || dims == 0 {
-        return Err(EngineError::Invalid("too few frames to learn from".into()));
+    #[test]
+    fn a_set_cancel_flag_stops_training() {
+        let character = Character::new("sam", 24.0);
+        let takes = takes();
+        let shas = vec!["0".repeat(64); takes.len()];
+        let cancel = AtomicBool::new(true);
+        let e = train(&request(&character, &takes, &shas, &cancel))
+            .err()
+            .expect("stopped");
+        assert!(matches!(e, EngineError::Cancelled), "{e}");
     }
-    let count = rows.len() as f64;
-    let mean: Vec<f64> = (0..dims)
-        .map(|d| rows.iter().map(|r| r[d]).sum::<f64>() / count)
-        .collect();
-    let std: Vec<f64> = (0..dims)
-        .map(|d| {
-            let var = rows.iter().map(|r| (r[d] - mean[d]).powi(2)).sum::<f64>() / count;
-            var.sqrt().max(1e-6)
-        })
-        .collect();
-    let z: Vec<Vec<f64>> = rows
-        .iter()
-        .map(|r| (0..dims).map(|d| (r[d] - mean[d]) / std[d]).collect())
-        .collect();
-    let mut out = Vec::new();
-    for (ci, (name, part)) in channels.iter().enumerate() {
-        let y: Vec<f64> = data
-            .iter()
-            .flat_map(|(_, t)| t[ci].iter().copied())
-            .collect();
-        let used: Vec<usize> = (0..y.len()).filter(|&i| y[i].is_finite()).collect();
-        // Every channel stays (the held-out skill indexes them in order); one no take has holds 0.
-        let y_mean = used.iter().map(|&i| y[i]).sum::<f64>() / used.len().max(1) as f64;
-        // (Z'Z + lambda n I) w = Z'(y - mean)
-        let mut a = vec![vec![0.0; dims]; dims];
-        let mut b = vec![0.0; dims];
-        for &i in &used {
-            let zi = &z[i];
-            let yi = y[i] - y_mean;
-            for p in 0..dims {
-                b[p] += zi[p] * yi;
-                for q in p..dims {
-                    a[p][q] += zi[p] * zi[q];
-                }
-            }
-        }
-        for p in 0..dims {
-            a[p][p] += lambda * used.len() as f64 * 1e-2;
-            for q in 0..p {
-                a[p][q] = a[q][p];
-            }
-        }
-        let weights = cholesky_solve(a, b)
-            .ok_or_else(|| EngineError::Invalid("the features are degenerate".into()))?;
-        out.push(LinearChannel {
-            name: name.clone(),
-            part: part.clone(),
-            bias: y_mean,
-            weights,
-        });
-    }
-    Ok(Linear {
-        format: ENGINE.into(),
-        character: String::new(),
-        fps: 0.0,
-        feature_mean: mean,
-        feature_std: std,
-        channels: out,
-    })
-}
 
-#[allow(clippy::needless_range_loop)]
-fn cholesky_solve(mut a: Vec<Vec<f64>>, mut b: Vec<f64>) -> Option<Vec<f64>> {
-    let n = b.len();
-    for j in 0..n {
-        let mut d = a[j][j];
-        for k in 0..j {
-            d -= a[j][k] * a[j][k];
-        }
-        if d <= 0.0 || !d.is_finite() {
-            return None;
-        }
-        let d = d.sqrt();
-        a[j][j] = d;
-        for i in j + 1..n {
-            let mut s = a[i][j];
-            for k in 0..j {
-                s -= a[i][k] * a[j][k];
-            }
-            a[i][j] = s / d;
-        }
+    #[test]
+    fn one_take_is_not_enough() {
+        let character = Character::new("sam", 24.0);
+        let takes = &takes()[..1];
+        let shas = vec!["0".repeat(64)];
+        let cancel = AtomicBool::new(false);
+        let e = train(&request(&character, takes, &shas, &cancel))
+            .err()
+            .expect("refused");
+        assert!(matches!(e, EngineError::Invalid(m) if m.contains("two takes")));
     }
-    for i in 0..n {
-        let mut s = b[i];
-        for k in 0..i {
-            s -= a[i][k] * b[k];
-        }
-        b[i] = s / a[i][i];
-    }
-    for i in (0..n).rev() {
-        let mut s = b[i];
-        for k in i + 1..n {
-            s -= a[k][i] * b[k];
-        }
-        b[i] = s / a[i][i];
-    }
-    Some(b)
-}
-
-/// Skill (1 - SSE / SSE of the training mean pose) of the model on one take, pooled over channels.
-fn holdout_skill(model: &Linear, held: &TakeData, fit: &[TakeData]) -> f64 {
-    let (mut sse, mut still) = (0.0, 0.0);
-    for (ci, c) in model.channels.iter().enumerate() {
-        let train: Vec<f64> = fit
-            .iter()
-            .flat_map(|(_, t)| t[ci].iter().copied())
-            .filter(|v| v.is_finite())
-            .collect();
-        let mean = train.iter().sum::<f64>() / train.len().max(1) as f64;
-        for (x, &y) in held.0.iter().zip(&held.1[ci]) {
-            if y.is_finite() {
-                sse += (c.predict(model, x) - y).powi(2);
-                still += (mean - y).powi(2);
-            }
-        }
-    }
-    1.0 - sse / still.max(1e-12)
 }

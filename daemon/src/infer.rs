@@ -173,33 +173,48 @@ pub fn anim_path_beside(out: &Path) -> PathBuf {
 pub fn infer_file(model: &Model, wav: &Path, opts: &InferOptions) -> Result<Inferred> {
     let audio = load_wav(wav)?;
     let sha256 = sha256_file(wav)?;
-    let started = Instant::now();
-    let channels = model.infer(&audio.samples, opts)?;
-    let (start_frame, settings) = (opts.start_frame, &opts.settings);
-    let compute_seconds = started.elapsed().as_secs_f64();
-    let n = opts
-        .frames
-        .unwrap_or_else(|| model.frames_for(audio.samples.len()));
     let h = &model.header;
-    let keys = KeyFile {
-        fps: h.fps,
-        start_frame,
-        end_frame: start_frame + n as i64 - 1,
-        character: h.character.name.clone(),
-        model: ModelRef {
-            id: h.id.clone(),
-            version: h.version,
-        },
-        audio: AudioRef { sha256 },
-        settings: settings.clone(),
-        channels,
+    let model_ref = ModelRef {
+        id: h.id.clone(),
+        version: h.version,
     };
-    keys.validate()?;
+    let started = Instant::now();
+    let keys = key_file(model, &audio.samples, sha256, model_ref, opts)?;
+    let compute_seconds = started.elapsed().as_secs_f64();
     Ok(Inferred {
         keys,
         audio_seconds: audio.duration_seconds(),
         compute_seconds,
     })
+}
+
+/// Keys for 16 kHz mono `audio` with a loaded model, as a validated key file that names the
+/// audio by `audio_sha256` and the model by `model_ref` (the CLI: the bundle's id and version;
+/// the daemon: its model store's). Used by `audio2rig infer` and the daemon alike.
+pub fn key_file(
+    model: &Model,
+    audio: &[f32],
+    audio_sha256: String,
+    model_ref: ModelRef,
+    opts: &InferOptions,
+) -> Result<KeyFile> {
+    let channels = model.infer(audio, opts)?;
+    let n = opts.frames.unwrap_or_else(|| model.frames_for(audio.len()));
+    let h = &model.header;
+    let keys = KeyFile {
+        fps: h.fps,
+        start_frame: opts.start_frame,
+        end_frame: opts.start_frame + n as i64 - 1,
+        character: h.character.name.clone(),
+        model: model_ref,
+        audio: AudioRef {
+            sha256: audio_sha256,
+        },
+        settings: opts.settings.clone(),
+        channels,
+    };
+    keys.validate()?;
+    Ok(keys)
 }
 
 /// The sidecar (explicit, or `<wav stem>.json` beside the WAV) with the flags on top.

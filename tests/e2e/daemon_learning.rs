@@ -52,6 +52,15 @@ fn publishes_train_a_model_retrain_once_and_a_new_version_replaces_the_old() {
     let v2 = &list[1];
     assert_eq!(v2["parent_version"], 1, "fine-tuned from the active model");
     assert_eq!(v2["manifest"]["mode"], "incremental");
+    assert_eq!(
+        v2["manifest"]["engine"], "nets-1",
+        "the networks trained it"
+    );
+    assert_eq!(
+        v2["metrics"]["fine_tuned"], true,
+        "from v1's weights: {v2:#}"
+    );
+    assert!(v2["metrics"]["skill"].is_f64(), "a held-out skill: {v2:#}");
     assert_eq!(manifest_paths(v2).len(), 5);
     assert_eq!(models(&d, "sam").0, Some(2), "the gate promoted it");
 
