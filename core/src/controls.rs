@@ -231,8 +231,8 @@ pub fn keys_at(dense: &[f64], frames: &[usize], start_frame: i64, slopes: &Slope
                         (i, _) => (dense[i + 1] - dense[i - 1]) / 2.0,
                     };
                     let s = match (before, after) {
-                        (Some(s0), Some(s1)) => limit_slope(d, &[s0, s1]),
-                        (Some(s), None) | (None, Some(s)) => limit_slope(d, &[s]),
+                        (Some(s0), Some(s1)) => crate::curve::limit_slope(d, &[s0, s1]),
+                        (Some(s), None) | (None, Some(s)) => crate::curve::limit_slope(d, &[s]),
                         (None, None) => 0.0,
                     };
                     (s, s)
@@ -268,20 +268,6 @@ pub fn stepped_keys(dense: &[f64], frames: &[usize], start_frame: i64) -> Vec<Ke
         }
     }
     keys
-}
-
-/// 0 where the secants differ in sign or one is flat; else the derivative clipped to
-/// [0, 3 x the smaller secant] with their sign (no overshoot).
-fn limit_slope(derivative: f64, secants: &[f64]) -> f64 {
-    let sign = secants[0].signum();
-    if secants.iter().any(|&s| s == 0.0 || s.signum() != sign) {
-        return 0.0;
-    }
-    let smallest = secants
-        .iter()
-        .map(|s| s.abs())
-        .fold(f64::INFINITY, f64::min);
-    (derivative * sign).clamp(0.0, 3.0 * smallest) * sign
 }
 
 #[cfg(test)]

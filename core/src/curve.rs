@@ -175,7 +175,7 @@ fn keys_at(samples: &[f64], frames: &[usize], start_frame: f64) -> Vec<Key> {
 
 /// 0 where the neighbouring secants differ in sign or one is flat; else the derivative clipped to
 /// [0, 3 x the smaller secant] with the secants' sign (so the segment cannot overshoot).
-fn limit_slope(derivative: f64, secants: &[f64]) -> f64 {
+pub(crate) fn limit_slope(derivative: f64, secants: &[f64]) -> f64 {
     let sign = secants[0].signum();
     if secants.iter().any(|&s| s == 0.0 || s.signum() != sign) {
         return 0.0;

@@ -32,6 +32,27 @@ pub struct Shot {
     pub channels: Vec<(String, Vec<Key>, Vec<f64>)>,
 }
 
+impl Shot {
+    /// The shot's animation as an `audio2rig-anim` (keys and samples per channel).
+    pub fn anim(&self) -> crate::formats::anim::Anim {
+        let n = self.channels.first().map_or(0, |c| c.2.len()) as i64;
+        crate::formats::anim::Anim {
+            fps: self.fps,
+            start_frame: self.start_frame,
+            end_frame: self.start_frame + n - 1,
+            channels: self
+                .channels
+                .iter()
+                .map(|(name, keys, samples)| crate::formats::anim::AnimChannel {
+                    name: name.clone(),
+                    keys: keys.clone(),
+                    samples: samples.clone(),
+                })
+                .collect(),
+        }
+    }
+}
+
 /// A deterministic generator (SplitMix64): the same seed always gives the same shot.
 struct Rng(u64);
 

@@ -14,7 +14,6 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use audio2rig_core::audio::write_wav;
-use audio2rig_core::formats::anim::{Anim, AnimChannel};
 use audio2rig_core::synthetic::{self, SAMPLE_RATE};
 use audio2rig_daemon::layout::{Layout, PublishRequest, write_publish};
 
@@ -41,21 +40,7 @@ address = "127.0.0.1:0"
 
 fn publish(root: &Path, scratch: &Path, shot: &str, seed: u64, seconds: f64) {
     let s = synthetic::shot(seed, seconds, 24.0, 1001, 0.0);
-    let n = s.channels[0].2.len() as i64;
-    let anim = Anim {
-        fps: 24.0,
-        start_frame: 1001,
-        end_frame: 1001 + n - 1,
-        channels: s
-            .channels
-            .iter()
-            .map(|(name, keys, samples)| AnimChannel {
-                name: name.clone(),
-                keys: keys.clone(),
-                samples: samples.clone(),
-            })
-            .collect(),
-    };
+    let anim = s.anim();
     let wav = scratch.join(format!("{shot}.wav"));
     write_wav(&wav, &s.audio, SAMPLE_RATE).unwrap();
     write_publish(

@@ -6,7 +6,6 @@
 use std::path::{Path, PathBuf};
 
 use audio2rig_core::audio::write_wav;
-use audio2rig_core::formats::anim::{Anim, AnimChannel};
 use audio2rig_core::formats::{keys, maya_anim};
 use audio2rig_core::infer::{InferOptions, Model};
 use audio2rig_core::nets::TrainConfig;
@@ -55,21 +54,7 @@ pub fn publish_synthetic_show(root: &Path, shots: usize, seconds: f64) -> Result
     (0..=shots)
         .map(|i| {
             let shot = synthetic::shot(100 + i as u64, seconds, FPS, 1001, 0.0);
-            let n = shot.channels[0].2.len() as i64;
-            let anim = Anim {
-                fps: FPS,
-                start_frame: shot.start_frame,
-                end_frame: shot.start_frame + n - 1,
-                channels: shot
-                    .channels
-                    .iter()
-                    .map(|(name, keys, samples)| AnimChannel {
-                        name: name.clone(),
-                        keys: keys.clone(),
-                        samples: samples.clone(),
-                    })
-                    .collect(),
-            };
+            let anim = shot.anim();
             let wav = scratch.join(format!("sh{:03}.wav", (i + 1) * 10));
             write_wav(&wav, &shot.audio, SAMPLE_RATE)?;
             let shot_name = format!("sh{:03}", (i + 1) * 10);

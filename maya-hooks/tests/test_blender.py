@@ -1,7 +1,8 @@
 """The real DCC round trip, in Blender (the `bpy` module, headless): key files the Rust side
 writes are pulled onto custom properties and shape keys, and Blender's own F-curve evaluation is
 compared with the Rust Hermite evaluation of the same file (`audio2rig keys sample`); takes keyed
-in Blender and published by the hook are read by the Rust side."""
+in Blender and published by the hook train the networks (`audio2rig train`), whose key file for
+new audio (`audio2rig infer`) is pulled back into Blender and checked the same way."""
 
 from __future__ import annotations
 
@@ -223,11 +224,45 @@ def test_keyed_in_blender_published_and_read_by_the_rust_side(
                 abs(evaluate(c.keys, anim.start_frame + j) - s) for j, s in enumerate(c.samples)
             )
             assert dev < TOLERANCE, (c.name, dev)
-    # PENDING: `audio2rig train`/`infer` are not committed yet; until then the eval harness is the
-    # Rust side's consumer of these publishes (fits its baselines on two, scores the third).
+    # The eval harness reads them (fits its baselines on two, scores the third) ...
     folders = [r.folder for r in published]
     out = run_audio2rig("eval", "--train", folders[0], folders[1], "--test", folders[2], "--json")
     report = json.loads(out.stdout)
     assert report["channels"] == CHANNELS
+    frames_read = report["frames"]
+    # ... and the networks train on them (tiny ones: seconds) and key new audio.
+    model = tmp_path / "bob.a2r"
+    run_audio2rig("train", "--tiny", "--quiet", "--publishes", *folders, "-o", model)
+    wav = write_wav(tmp_path / "new_line.wav", 5.0, tone=230)
+    inferred = tmp_path / "new_line.keys.json"
+    run_audio2rig("infer", "--model", model, "--wav", wav, "-o", inferred, "--start-frame", "1")
+    keys = formats.read_keys(str(inferred))
+    assert keys.character == "bob" and keys.start_frame == 1
+    assert {c.name for c in keys.channels} <= set(CHANNELS)
+    assert "jaw_ctrl.translateY" in {c.name for c in keys.channels}
+
+    # The inferred key file pulled back onto the Blender rig the takes were keyed on: Blender's
+    # own F-curve evaluation matches the Rust Hermite at every frame.
+    face_rig, face = bpy.data.objects["bob:face_rig"], bpy.data.objects["bob:FgBlendShape"]
+    pulled = pull.pull(BlenderScene(), keys, PullOptions(namespace="bob"))
+    assert pulled.plan.mapping.complete
+    rust = rust_samples(inferred)
+    worst = 0.0
+    for c in keys.channels:
+        if c.name.startswith("FgBlendShape."):
+            target = c.name.split(".", 1)[1]
+            fc = fcurve(face.data.shape_keys, f'key_blocks["{target}"].value')
+        else:
+            fc = fcurve(face_rig, f'["{c.name}"]')
+        # The pull replaced the take's keys inside the new line's range and kept those after it.
+        inside = [p for p in fc.keyframe_points if p.co[0] <= keys.end_frame]
+        assert len(inside) == len(c.keys)
+        worst = max(worst, worst_difference(fc, rust["channels"][c.name], keys.start_frame))
+    frames = keys.end_frame - keys.start_frame + 1
     with capsys.disabled():
-        print(f"\n[blender] eval read {report['frames']} frames of a Blender-keyed publish")
+        print(
+            f"\n[blender] eval read {frames_read} frames of a Blender-keyed publish; a model "
+            f"trained on 3 such takes keyed {len(keys.channels)} channels x {frames} frames of new "
+            f"audio; pulled into Blender: max |Blender - Rust| = {worst:.2e}"
+        )
+    assert worst < TOLERANCE

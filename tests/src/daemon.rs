@@ -9,7 +9,6 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use audio2rig_core::audio::write_wav;
-use audio2rig_core::formats::anim::{Anim, AnimChannel};
 use audio2rig_core::synthetic::{self, SAMPLE_RATE};
 use audio2rig_daemon::layout::{Layout, PublishRequest, write_publish};
 
@@ -65,21 +64,7 @@ impl Show {
         seconds: f64,
     ) -> PathBuf {
         let s = synthetic::shot(seed, seconds, FPS, 1001, 0.0);
-        let n = s.channels[0].2.len() as i64;
-        let anim = Anim {
-            fps: FPS,
-            start_frame: s.start_frame,
-            end_frame: s.start_frame + n - 1,
-            channels: s
-                .channels
-                .iter()
-                .map(|(name, keys, samples)| AnimChannel {
-                    name: name.clone(),
-                    keys: keys.clone(),
-                    samples: samples.clone(),
-                })
-                .collect(),
-        };
+        let anim = s.anim();
         let scratch = self.dir.path().join("scratch");
         std::fs::create_dir_all(&scratch).unwrap();
         let wav = scratch.join(format!("{seq}_{shot}_{seed}.wav"));

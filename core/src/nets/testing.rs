@@ -3,7 +3,6 @@
 use crate::Result;
 use crate::audio::Audio;
 use crate::dataset::Take;
-use crate::formats::anim::{Anim, AnimChannel};
 use crate::synthetic::{self, SAMPLE_RATE};
 
 /// A synthetic shot as a take (animator keys and samples; `sadness` in 0..1 labels it `sad`).
@@ -15,21 +14,7 @@ pub fn synthetic_take(
     sadness: f64,
 ) -> Result<Take> {
     let shot = synthetic::shot(seed, seconds, fps, start_frame, sadness);
-    let n = shot.channels[0].2.len() as i64;
-    let anim = Anim {
-        fps,
-        start_frame,
-        end_frame: start_frame + n - 1,
-        channels: shot
-            .channels
-            .iter()
-            .map(|(name, keys, samples)| AnimChannel {
-                name: name.clone(),
-                keys: keys.clone(),
-                samples: samples.clone(),
-            })
-            .collect(),
-    };
+    let anim = shot.anim();
     let audio = Audio {
         samples: shot.audio,
         sample_rate: SAMPLE_RATE,
