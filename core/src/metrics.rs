@@ -1,6 +1,6 @@
 //! The metrics of DESIGN.md (a contract: `eval` and the benchmarks report exactly these).
 
-use serde::Serialize;
+use serde::{Deserialize, Deserializer, Serialize};
 
 /// One channel of a take as the metrics see it: its value at every frame and its key frames.
 #[derive(Debug, Clone, Default)]
@@ -10,25 +10,41 @@ pub struct Series {
 }
 
 /// Scores of a prediction against the truth over a set of channels.
-#[derive(Debug, Clone, Copy, Serialize, PartialEq)]
+///
+/// Read back from JSON (model bundles keep their validation scores): a metric that was NaN or
+/// infinite is written as null and reads back as NaN.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq)]
 pub struct Scores {
     /// 1 - MSE / MSE of the training mean pose, pooled over channels and frames.
+    #[serde(deserialize_with = "number_or_nan")]
     pub skill: f64,
     /// Mean absolute error, in value units.
+    #[serde(deserialize_with = "number_or_nan")]
     pub mae: f64,
     /// Mean Pearson correlation over channels whose held-out std exceeds [`CORR_MIN_STD`]
     /// (NaN, written as null, when none does).
+    #[serde(deserialize_with = "number_or_nan")]
     pub corr: f64,
     /// MAE of the per-frame differences.
+    #[serde(deserialize_with = "number_or_nan")]
     pub vel_mae: f64,
     /// Mean |second difference| of the prediction over that of the truth (1: as smooth as the truth).
+    #[serde(deserialize_with = "number_or_nan")]
     pub jitter_ratio: f64,
     /// Predicted keys / truth keys, summed over channels.
+    #[serde(deserialize_with = "number_or_nan")]
     pub key_count_ratio: f64,
     /// F1 of key frames matched one-to-one within [`KEY_MATCH_FRAMES`].
+    #[serde(deserialize_with = "number_or_nan")]
     pub key_f1: f64,
+    #[serde(default)]
     pub channels: usize,
+    #[serde(default)]
     pub frames: usize,
+}
+
+fn number_or_nan<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
 }
 
 /// Channels stiller than this on the held-out take are left out of `corr` (their correlation is
@@ -176,6 +192,26 @@ pub fn matched_keys(truth: &[f64], pred: &[f64], tolerance: f64) -> usize {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn scores_read_back_from_json_with_nan_as_null() {
+        let s = Scores {
+            skill: 0.25,
+            mae: 0.1,
+            corr: f64::NAN,
+            vel_mae: 0.01,
+            jitter_ratio: f64::INFINITY,
+            key_count_ratio: 1.0,
+            key_f1: 0.5,
+            channels: 3,
+            frames: 10,
+        };
+        let text = serde_json::to_string(&s).unwrap();
+        assert!(text.contains("\"corr\":null"), "{text}");
+        let back: Scores = serde_json::from_str(&text).unwrap();
+        assert!(back.corr.is_nan() && back.jitter_ratio.is_nan());
+        assert_eq!((back.skill, back.key_f1, back.channels), (0.25, 0.5, 3));
+    }
 
     fn series(values: &[f64], keys: &[f64]) -> Series {
         Series {

@@ -137,32 +137,6 @@ pub struct PartHeader {
     pub metrics: PartMetrics,
 }
 
-/// The metrics of [`Scores`], in a form the header can read back.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct Summary {
-    pub skill: f64,
-    pub mae: f64,
-    pub corr: f64,
-    pub vel_mae: f64,
-    pub jitter_ratio: f64,
-    pub key_count_ratio: f64,
-    pub key_f1: f64,
-}
-
-impl From<&Scores> for Summary {
-    fn from(s: &Scores) -> Self {
-        Summary {
-            skill: s.skill,
-            mae: s.mae,
-            corr: s.corr,
-            vel_mae: s.vel_mae,
-            jitter_ratio: s.jitter_ratio,
-            key_count_ratio: s.key_count_ratio,
-            key_f1: s.key_f1,
-        }
-    }
-}
-
 /// Validation metrics of one part, on the validation take.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct PartMetrics {
@@ -170,9 +144,9 @@ pub struct PartMetrics {
     /// Skill of the C-VAE rebuilding the validation poses (decoder of the encoder's mean).
     pub cvae_recon_skill: f64,
     /// AudioNet through the decoder, dense, keyed by the reduction rule.
-    pub dense: Option<Summary>,
+    pub dense: Option<Scores>,
     /// The key file's curves: KeyNet's keys, decoded values, the chosen slopes.
-    pub keys: Option<Summary>,
+    pub keys: Option<Scores>,
     /// Skill of the key curves against the dense decoded curve, per slope source.
     pub rebuild_skill_keynet: Option<f64>,
     pub rebuild_skill_decoded: Option<f64>,

@@ -16,7 +16,7 @@ use tch::{Device, Kind, Tensor, nn};
 use super::bundle::{
     Bundle, BundleHeader, EmotionProbe, FORMAT, FORMAT_VERSION, FitReport, KeySource,
     ManifestEntry, ParentRef, PartHeader, PartMetrics, PartNets, PartTraining, SkippedPart,
-    SlopeSource, Summary, TrainingSummary,
+    SlopeSource, TrainingSummary,
 };
 use super::config::{Augment, KeyLoss, Schedule, TrainConfig};
 use super::data::{self, INFER_CHUNK, INFER_OVERLAP, Rng, TakeTensors};
@@ -26,7 +26,7 @@ use crate::curve::{self, Reduction};
 use crate::dataset::{Take, moving_channels};
 use crate::formats::settings::{Settings, TangentFilter};
 use crate::infer::{Keying, PartDense, part_dense, part_keys};
-use crate::metrics::{self, Series};
+use crate::metrics::{self, Scores, Series};
 use crate::{Error, Result};
 
 /// Which network a progress event is about.
@@ -1003,7 +1003,7 @@ fn validation_metrics(
     val: &TakeTensors,
     ctx: &PartContext,
     min_spacing: usize,
-) -> (Summary, Summary, f64, f64, SlopeSource) {
+) -> (Scores, Scores, f64, f64, SlopeSource) {
     let n = val.frames;
     let start = val.start_frame as f64;
     let truth: Vec<Series> = val
@@ -1071,13 +1071,7 @@ fn validation_metrics(
     };
     let s_dense = metrics::score(&truth, &dense_series, &header.mean);
     let s_keys = metrics::score(&truth, series, &header.mean);
-    (
-        Summary::from(&s_dense),
-        Summary::from(&s_keys),
-        rk,
-        rd,
-        chosen,
-    )
+    (s_dense, s_keys, rk, rd, chosen)
 }
 
 /// The emotion probe, where the takes carry at least two different dominant emotions.
