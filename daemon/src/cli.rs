@@ -142,9 +142,13 @@ struct EvalArgs {
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
     init_logging(cli.verbose, cli.log_json);
+    if matches!(
+        cli.command,
+        Command::Train(_) | Command::Infer(_) | Command::Demo { .. } | Command::Daemon(_)
+    ) {
+        crate::openmp::passive();
+    }
     if let Command::Daemon(args) = &cli.command {
-        // The daemon trains and infers with libtorch: passive OpenMP threads, as for `train`.
-        crate::train::passive_openmp();
         // Its own runtime; the local offset is read while the process has one thread.
         return run_daemon(&args.config, cli.device);
     }
@@ -213,7 +217,6 @@ fn run(command: Command, device: audio2rig_core::device::DeviceChoice) -> anyhow
         Command::Jobs(args) => crate::commands::jobs::run(args)?,
         Command::Models(args) => crate::commands::models::run(args)?,
         Command::Demo { out, quick, quiet } => {
-            crate::train::passive_openmp();
             println!(
                 "audio2rig demo: a SYNTHETIC character (tone syllables, rule-made curves), not real data"
             );

@@ -95,7 +95,6 @@ pub struct Inferred {
 }
 
 pub fn run(args: InferArgs, device: tch::Device) -> anyhow::Result<()> {
-    crate::train::passive_openmp();
     let settings = settings_from_args(&args)?;
     let bundle = Bundle::load(&args.model)?;
     let model = Model::new(&bundle, device)?;

@@ -15,6 +15,7 @@ pub mod ingest;
 pub mod keys_cmd;
 pub mod layout;
 pub mod metrics;
+pub mod openmp;
 pub mod publish_cmd;
 pub mod scheduler;
 pub mod shutdown;
