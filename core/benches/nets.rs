@@ -34,7 +34,7 @@ fn micro() {
     let enc = &net.encoder;
     let t = Instant::now();
     for _ in 0..3 {
-        let _ = tch::no_grad(|| enc.forward(&x, false));
+        let _ = tch::no_grad(|| enc.forward(&x, None, false));
     }
     println!(
         "encoder fwd: {:.1} ms",
@@ -89,9 +89,13 @@ fn micro() {
     );
     let kvs = nn::VarStore::new(Device::Cpu);
     let k = KeyNet::new(&kvs.root(), 80, 26, &cfg.keys);
+    let curve = Tensor::randn(
+        [x.size()[0], x.size()[1] / 4, 26],
+        (Kind::Float, Device::Cpu),
+    );
     let t = Instant::now();
     for _ in 0..3 {
-        let y = k.forward(&x, true);
+        let y = k.forward(&x, &curve, true);
         y.sum(Kind::Float).backward();
     }
     println!(

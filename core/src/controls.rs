@@ -73,6 +73,22 @@ pub fn filter_values(values: &mut [f64], filter: Option<&ValueFilter>) {
 /// strongest first, each at least `min_spacing` frames from every accepted one; the first and
 /// last frame are always keys (and win over a peak too close to them).
 pub fn pick_keys(prob: &[f32], threshold: f64, min_spacing: usize) -> Vec<usize> {
+    let mut keys = ranked_keys(prob, threshold, min_spacing);
+    keys.sort_unstable();
+    keys
+}
+
+/// The `count` strongest keys of [`pick_keys`] at any threshold (the two ends always among
+/// them), in frame order.
+pub fn pick_top_keys(prob: &[f32], count: usize, min_spacing: usize) -> Vec<usize> {
+    let mut keys = ranked_keys(prob, 0.0, min_spacing);
+    keys.truncate(count.max(2));
+    keys.sort_unstable();
+    keys
+}
+
+/// [`pick_keys`] in the order they are accepted: the ends, then the peaks strongest first.
+fn ranked_keys(prob: &[f32], threshold: f64, min_spacing: usize) -> Vec<usize> {
     let n = prob.len();
     if n == 0 {
         return Vec::new();
@@ -93,7 +109,6 @@ pub fn pick_keys(prob: &[f32], threshold: f64, min_spacing: usize) -> Vec<usize>
             keys.push(t);
         }
     }
-    keys.sort_unstable();
     keys
 }
 
@@ -121,24 +136,6 @@ pub fn threshold_for_count(probs: &[Vec<f32>], target: f64, min_spacing: usize) 
         }
     }
     best.1
-}
-
-/// Key frames for a key density: the calibrated threshold gives density 1; density `d` picks the
-/// threshold that gives `d` times as many keys on this take.
-pub fn density_threshold(
-    probs: &[Vec<f32>],
-    base_threshold: f64,
-    density: f64,
-    min_spacing: usize,
-) -> f64 {
-    if (density - 1.0).abs() < 1e-9 {
-        return base_threshold;
-    }
-    let base: usize = probs
-        .iter()
-        .map(|p| pick_keys(p, base_threshold, min_spacing).len())
-        .sum();
-    threshold_for_count(probs, base as f64 * density, min_spacing)
 }
 
 /// Animate on `rate`s: every key frame snaps to the nearest multiple of `rate` (from the first
@@ -282,6 +279,16 @@ mod tests {
         assert_eq!(pick_keys(&p, 0.25, 2), vec![0, 4, 6, 8]);
         assert_eq!(pick_keys(&[0.5], 0.1, 2), vec![0]);
         assert!(pick_keys(&[], 0.1, 2).is_empty());
+    }
+
+    #[test]
+    fn top_keys_are_the_strongest_peaks_with_the_ends() {
+        let p = [0.1, 0.2, 0.1, 0.7, 0.1, 0.4, 0.1, 0.9, 0.1, 0.1];
+        assert_eq!(pick_top_keys(&p, 3, 2), vec![0, 7, 9]);
+        assert_eq!(pick_top_keys(&p, 4, 2), vec![0, 3, 7, 9]);
+        // More asked than there are peaks: every peak; fewer than the ends: the ends.
+        assert_eq!(pick_top_keys(&p, 50, 2), pick_keys(&p, 0.0, 2));
+        assert_eq!(pick_top_keys(&p, 0, 2), vec![0, 9]);
     }
 
     #[test]

@@ -1,8 +1,8 @@
 //! Inference: a model bundle and 16 kHz audio -> dense decoded curves, key probabilities and
 //! slopes per part -> sparse keys through the artist's controls ([`crate::controls`]).
 //!
-//! Keys land where KeyNet puts them (peak picking at the threshold calibrated on the validation
-//! take, scaled by the key density), take their values from the decoded curve and their slopes
+//! Keys land where KeyNet puts them (its strongest peaks; per channel as many as the reduction
+//! rule puts on the decoded curve, times the key density), take their values from the decoded curve and their slopes
 //! from KeyNet or from the decoded curve (whichever rebuilt the decoded curve better on the
 //! validation take, recorded in the bundle), so that the Hermite curve through them follows the
 //! decoded animation.
@@ -36,6 +36,10 @@ pub struct PartDense {
     /// `[channel][frame]` KeyNet's in and out slopes (value units per frame).
     pub in_slope: Vec<Vec<f64>>,
     pub out_slope: Vec<Vec<f64>>,
+    /// `[channel]` how many keys KeyNet places at key density 1: as many as the reduction rule
+    /// puts on the curve KeyNet reads, so that the count follows each channel's motion in this
+    /// take (KeyNet decides where they go).
+    pub key_counts: Vec<usize>,
 }
 
 /// What to infer.
@@ -224,13 +228,16 @@ pub fn part_dense(
     rate: usize,
 ) -> PartDense {
     let _guard = tch::no_grad_guard();
-    let z = data::chunked(features, frames, rate, INFER_CHUNK, INFER_OVERLAP, &|x| {
-        nets.audio.forward(x, false)
-    });
+    let z = nets.audio.forward_take(features, frames, rate);
     let values = nets.cvae.decode(&z, cond);
-    let k = data::chunked(features, frames, rate, INFER_CHUNK, INFER_OVERLAP, &|x| {
-        nets.keys.forward(x, false)
-    });
+    let curve = keynet_curve(nets, &z, cond);
+    let k = data::chunked_inputs(
+        &[(features, rate), (&curve, 1)],
+        frames,
+        INFER_CHUNK,
+        INFER_OVERLAP,
+        &|x| nets.keys.forward(&x[0], &x[1], false),
+    );
     let prob = k.select(2, 0).sigmoid();
     let denorm = |cols: Vec<Vec<f64>>, shift: bool| -> Vec<Vec<f64>> {
         cols.into_iter()
@@ -242,6 +249,7 @@ pub fn part_dense(
             })
             .collect()
     };
+    let key_counts = rule_key_counts(&curve, &header.mean, &header.std);
     let key_prob = data::columns(&prob)
         .into_iter()
         .map(|c| c.into_iter().map(|v| v as f32).collect())
@@ -253,11 +261,33 @@ pub fn part_dense(
         key_prob,
         in_slope: denorm(data::columns(&k.select(2, 1)), false),
         out_slope: denorm(data::columns(&k.select(2, 2)), false),
+        key_counts,
     }
 }
 
-/// A part's keys through the controls: smoothing, value filter, KeyNet keys at the density's
-/// threshold, the animation rate, then tangents (or stepped keys).
+/// Per channel, how many keys the reduction rule puts on a normalised curve `[frames, channels]`.
+pub fn rule_key_counts(curve: &Tensor, mean: &[f64], std: &[f64]) -> Vec<usize> {
+    let rule = crate::curve::Reduction::default();
+    data::columns(curve)
+        .into_iter()
+        .enumerate()
+        .map(|(c, col)| {
+            let values: Vec<f64> = col.into_iter().map(|v| v * std[c] + mean[c]).collect();
+            rule.reduce(&values, 0.0).len()
+        })
+        .collect()
+}
+
+/// The decoded curve KeyNet reads: with the neutral condition, so that the emotion mix changes
+/// the poses and not where keys go (an emotion key at frame 100 must leave the keys before it
+/// alone, and KeyNet's GRU looks both ways).
+pub fn keynet_curve(nets: &PartNets, z: &Tensor, cond: &Tensor) -> Tensor {
+    nets.cvae.decode(z, &cond.zeros_like())
+}
+
+/// A part's keys through the controls: smoothing, value filter, KeyNet keys (per channel the
+/// density times [`PartDense::key_counts`] strongest peaks), the animation rate, then tangents
+/// (or stepped keys).
 pub fn part_keys(
     dense: &PartDense,
     header: &PartHeader,
@@ -269,14 +299,8 @@ pub fn part_keys(
 ) -> Vec<KeyChannel> {
     let sigma = controls::smooth_sigma(part, &dense.part, settings);
     let filters = settings.filters.clone().unwrap_or_default();
-    let threshold = controls::density_threshold(
-        &dense.key_prob,
-        header.key_threshold,
-        settings.key_density.unwrap_or(1.0),
-        min_spacing,
-    );
-    let reduction =
-        crate::curve::Reduction::default().with_density(settings.key_density.unwrap_or(1.0));
+    let density = settings.key_density.unwrap_or(1.0);
+    let reduction = crate::curve::Reduction::default().with_density(density);
     let tangent = filters.tangent.unwrap_or(match header.slopes {
         SlopeSource::Keynet => TangentFilter::Model,
         SlopeSource::Decoded => TangentFilter::Clamped,
@@ -290,9 +314,11 @@ pub fn part_keys(
             controls::filter_values(&mut values, filters.value.as_ref());
             let n = values.len();
             let mut frames = match keying {
-                Keying::KeyNet | Keying::Auto => {
-                    controls::pick_keys(&dense.key_prob[c], threshold, min_spacing)
-                }
+                Keying::KeyNet | Keying::Auto => controls::pick_top_keys(
+                    &dense.key_prob[c],
+                    (dense.key_counts[c] as f64 * density).round() as usize,
+                    min_spacing,
+                ),
                 Keying::EveryFrame => (0..n).collect(),
                 Keying::Reduction => reduction
                     .reduce(&values, 0.0)

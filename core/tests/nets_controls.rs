@@ -211,13 +211,19 @@ fn an_emotion_key_at_frame_100_changes_the_curves_after_it_not_before() {
     });
     let mut changed_after = 0.0f64;
     for (a, b) in neutral.iter().zip(&keyed) {
-        // Up to the last key at or before frame 100 the curves are the same.
-        let last_before = a
+        // Up to the key before the last key at or before frame 100 the curves are the same: the
+        // last one's clamped tangent reads the next key, which the emotion moved, so the
+        // segment into it may bend (as in Maya when a later key changes).
+        let before: Vec<f64> = a
             .keys
             .iter()
             .filter(|k| k.frame <= change as f64)
             .map(|k| k.frame)
-            .fold(START as f64, f64::max);
+            .collect();
+        let last_before = before
+            .len()
+            .checked_sub(2)
+            .map_or(START as f64, |i| before[i]);
         let upto = (last_before - START as f64) as usize;
         let (sa, sb) = (sampled(a), sampled(b));
         for f in 0..=upto {

@@ -126,8 +126,8 @@ pub struct PartHeader {
     pub constants: BTreeMap<String, f64>,
     pub has_audio_net: bool,
     pub has_key_net: bool,
-    /// Peak-picking threshold on KeyNet's key probability, calibrated on the validation take so
-    /// that the key count matches the truth's.
+    /// Peak-picking threshold on KeyNet's key probability that gives the validation take's truth
+    /// key count (a record: inference takes its count from the decoded curve of each take).
     pub key_threshold: f64,
     pub slopes: SlopeSource,
     /// The keying whose key-file curves scored better on the validation take (bundles written

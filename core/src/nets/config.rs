@@ -58,6 +58,8 @@ impl TrainConfig {
         }
         c.audio.head_hidden = 32;
         c.keys.head_hidden = 32;
+        c.keys.curve_hidden = 16;
+        c.keys.epoch_fraction = 1.0;
         c.audio.schedule = Schedule::short(6);
         c.keys.schedule = Schedule::short(6);
         c.audio.chunk = 48;
@@ -92,6 +94,9 @@ impl TrainConfig {
             if !(0.0..1.0).contains(&enc.dropout) {
                 return Err(format!("{name}.encoder.dropout must be in [0, 1)"));
             }
+        }
+        if self.keys.curve_input && self.keys.curve_hidden < 1 {
+            return Err("keys.curve_hidden must be positive when keys.curve_input is on".into());
         }
         if self.cvae.latent < 1 || self.cvae.hidden < 1 {
             return Err("cvae.latent and cvae.hidden must be positive".into());
@@ -346,7 +351,9 @@ pub enum KeyLoss {
 pub struct KeyNetConfig {
     pub encoder: EncoderConfig,
     pub head_hidden: i64,
-    /// Soft key labels: a Gaussian of this sigma (frames) around each truth key.
+    /// Soft key labels: a Gaussian of this sigma (frames) around each truth key. At 1, keys 2-3
+    /// frames apart (FACEGOOD's mouth_stretch_c has one every 2.5 frames) merged into one broad
+    /// peak; 0.5 keeps them apart.
     pub sigma: f64,
     /// The key loss: `focal` (CenterNet's penalty-reduced focal loss on the Gaussian heatmap,
     /// made for peak picking) or `bce` (binary cross-entropy on the soft labels, `pos_weight` on
@@ -358,6 +365,17 @@ pub struct KeyNetConfig {
     pub slope_weight: f64,
     /// Peak picking: keys at least this many frames apart.
     pub min_spacing: usize,
+    /// KeyNet also reads the part's curve (normalised values, velocity, acceleration) beside the
+    /// audio, so that it learns where keys go on a curve like the one the decoder gives: the
+    /// decoded curve at inference and on the validation take, the truth degraded by
+    /// `curve_augment` in training (so KeyNet's weights never depend on the other networks).
+    /// Bundles written before this field existed read `false`.
+    #[serde(default)]
+    pub curve_input: bool,
+    /// Channels of the convolution over the curve (kernel 5) whose output joins the audio
+    /// features before the GRU.
+    pub curve_hidden: i64,
+    pub curve_augment: CurveAugment,
     pub chunk: usize,
     pub batch: usize,
     pub epoch_fraction: f64,
@@ -375,16 +393,66 @@ impl Default for KeyNetConfig {
                 ..EncoderConfig::default()
             },
             head_hidden: 128,
-            sigma: 1.0,
+            sigma: 0.5,
             loss: KeyLoss::Focal,
             pos_weight: 4.0,
             slope_weight: 0.5,
             min_spacing: 2,
+            curve_input: true,
+            curve_hidden: 64,
+            curve_augment: CurveAugment::default(),
             chunk: 96,
             batch: 16,
-            epoch_fraction: 1.0,
+            // One pass over FACEGOOD's three training takes is 3 steps: at 1 KeyNet stopped
+            // after 9 steps, its probability barely above the base rate at the truth keys;
+            // 3 passes an epoch and patience 10 lifted the held-out key_f1 from 0.40 to 0.46
+            // (docs/networks.md).
+            epoch_fraction: 3.0,
             augment: Augment::default(),
-            schedule: Schedule::default(),
+            schedule: Schedule {
+                patience: 10,
+                ..Schedule::default()
+            },
         }
+    }
+}
+
+/// How KeyNet's training curve (the truth) is made to look like a decoded one: smoother, smaller,
+/// noisier and a little off in time.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CurveAugment {
+    /// Gaussian smoothing with a sigma uniform in [0, this] frames per batch.
+    pub smooth: f64,
+    /// The motion about the mean scaled by a factor uniform in [this, 1].
+    pub shrink: f64,
+    /// Gaussian noise of this standard deviation (normalised units), smoothed like the curve.
+    pub noise: f64,
+    /// The curve moved by up to this many frames either way against the audio and the keys.
+    pub shift: usize,
+}
+
+impl Default for CurveAugment {
+    fn default() -> Self {
+        CurveAugment {
+            smooth: 3.0,
+            shrink: 0.5,
+            noise: 0.1,
+            shift: 1,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn keynet_reads_the_curve_by_default_but_not_in_bundles_from_before() {
+        assert!(KeyNetConfig::default().curve_input);
+        let mut old = serde_json::to_value(KeyNetConfig::default()).unwrap();
+        old.as_object_mut().unwrap().remove("curve_input");
+        let read: KeyNetConfig = serde_json::from_value(old).unwrap();
+        assert!(!read.curve_input);
     }
 }

@@ -248,9 +248,22 @@ pub fn chunked(
     overlap: usize,
     f: &dyn Fn(&Tensor) -> Tensor,
 ) -> Tensor {
+    chunked_inputs(&[(features, rate)], frames, chunk, overlap, &|x| f(&x[0]))
+}
+
+/// [`chunked`] over several aligned inputs, each `(tensor [frames * steps, d], steps per frame)`:
+/// `f` gets the same window of each.
+pub fn chunked_inputs(
+    inputs: &[(&Tensor, usize)],
+    frames: usize,
+    chunk: usize,
+    overlap: usize,
+    f: &dyn Fn(&[Tensor]) -> Tensor,
+) -> Tensor {
     let window = chunk + 2 * overlap;
     if frames <= window {
-        return f(&features.unsqueeze(0)).squeeze_dim(0);
+        let whole: Vec<Tensor> = inputs.iter().map(|(t, _)| t.unsqueeze(0)).collect();
+        return f(&whole).squeeze_dim(0);
     }
     let mut starts = Vec::new();
     let mut pieces = Vec::new();
@@ -262,15 +275,20 @@ pub fn chunked(
         pieces.push((s - w0, keep));
         s += chunk;
     }
-    let r = rate as i64;
-    let x = Tensor::stack(
-        &starts
-            .iter()
-            .map(|&w0| features.narrow(0, w0 as i64 * r, window as i64 * r))
-            .collect::<Vec<_>>(),
-        0,
-    );
-    let y = f(&x);
+    let windows: Vec<Tensor> = inputs
+        .iter()
+        .map(|&(t, steps)| {
+            let r = steps as i64;
+            Tensor::stack(
+                &starts
+                    .iter()
+                    .map(|&w0| t.narrow(0, w0 as i64 * r, window as i64 * r))
+                    .collect::<Vec<_>>(),
+                0,
+            )
+        })
+        .collect();
+    let y = f(&windows);
     let parts: Vec<Tensor> = pieces
         .iter()
         .enumerate()

@@ -18,14 +18,14 @@ use super::bundle::{
     ManifestEntry, ParentRef, PartHeader, PartMetrics, PartNets, PartTraining, SkippedPart,
     SlopeSource, TrainingSummary,
 };
-use super::config::{Augment, KeyLoss, Schedule, TrainConfig};
+use super::config::{Augment, CurveAugment, KeyLoss, Schedule, TrainConfig};
 use super::data::{self, INFER_CHUNK, INFER_OVERLAP, Rng, TakeTensors};
 use super::features::{self, FeatureNorm};
 use crate::character::Character;
 use crate::curve::{self, Reduction};
 use crate::dataset::{Take, moving_channels};
 use crate::formats::settings::{Settings, TangentFilter};
-use crate::infer::{Keying, PartDense, part_dense, part_keys};
+use crate::infer::{Keying, PartDense, keynet_curve, part_dense, part_keys};
 use crate::metrics::{self, Scores, Series};
 use crate::{Error, Result};
 
@@ -316,6 +316,17 @@ fn seed_everything(config: &TrainConfig) {
     tch::set_num_threads(threads as i32);
 }
 
+/// Each network's training draws (dropout, noise) from its own seed, so that changing one
+/// network's design leaves the others' training as it was.
+fn seed_network(config: &TrainConfig, part: &str, net: Net) {
+    let salt = match net {
+        Net::Cvae => 0x0C0A_E000,
+        Net::AudioNet => 0x0A0D_1000,
+        Net::KeyNet => 0x0CEF_5000,
+    };
+    tch::manual_seed((config.seed ^ hash_name(part) ^ salt) as i64 & i64::MAX);
+}
+
 fn channel_std(takes: &[Take], name: &str) -> f64 {
     let vals: Vec<f64> = takes
         .iter()
@@ -440,6 +451,7 @@ fn train_part(
     let cv = &config.cvae;
     let steps = ((n_train as f64 / cv.batch as f64 * cv.epoch_fraction).ceil() as usize).max(1);
     let (xv, cvv) = (&tensors[val_index].values, &tensors[val_index].cond);
+    seed_network(config, ctx.part, Net::Cvae);
     let cvae_report = {
         let cvae = &nets.cvae;
         let mut step = |_: &mut Rng| {
@@ -523,6 +535,7 @@ fn train_part(
             as usize)
             .max(1);
         let gain_band = band_gain(ctx);
+        seed_network(config, ctx.part, Net::AudioNet);
         audio_report = Some({
             let (audio, cvae) = (&nets.audio, &nets.cvae);
             let mut step = |rng: &mut Rng| {
@@ -555,14 +568,7 @@ fn train_part(
             };
             let mut valf = || {
                 tch::no_grad(|| {
-                    let z = data::chunked(
-                        val_features,
-                        val.frames,
-                        ctx.rate,
-                        INFER_CHUNK,
-                        INFER_OVERLAP,
-                        &|x| audio.forward(x, false),
-                    );
+                    let z = audio.forward_take(val_features, val.frames, ctx.rate);
                     -normalised_skill(&cvae.decode(&z, &val.cond), &val.values, &std)
                 })
             };
@@ -587,6 +593,7 @@ fn train_part(
             as usize)
             .max(1);
         let pos_weight = Tensor::from_slice(&[kc.pos_weight as f32]).to_device(ctx.device);
+        seed_network(config, ctx.part, Net::KeyNet);
         keys_report = Some({
             let keynet = &nets.keys;
             let key_loss = |y: &Tensor, soft: &Tensor, mask: &Tensor, slopes: &Tensor| {
@@ -619,26 +626,40 @@ fn train_part(
                         .sum_dim_intlist(-1, false, Kind::Float)
                         * &weight;
                 let slope = se.sum(Kind::Float) / (weight.sum(Kind::Float) * 2.0);
-                bce + slope * kc.slope_weight
+                (bce, slope * kc.slope_weight)
             };
             let mut step = |rng: &mut Rng| {
                 let b = data::sample_batch(&audio_takes, rng, kc.batch, len, ctx.rate);
                 let x = augment(&b.features, &kc.augment, &gain_band, rng);
-                let y = keynet.forward(&x, true);
-                key_loss(&y, &b.key_soft, &b.key_mask, &b.slopes)
+                let curve = degrade_curve(&b.values, &kc.curve_augment, rng);
+                let y = keynet.forward(&x, &curve, true);
+                let (key, slope) = key_loss(&y, &b.key_soft, &b.key_mask, &b.slopes);
+                key + slope
             };
+            // Validation reads the curve inference will give KeyNet: the decoded one.
+            let val_curve = tch::no_grad(|| {
+                let z = nets.audio.forward_take(val_features, val.frames, ctx.rate);
+                keynet_curve(&nets, &z, &val.cond)
+            });
+            let val_counts = crate::infer::rule_key_counts(&val_curve, &mean, &std);
             let mut valf = || {
                 tch::no_grad(|| {
-                    let y = data::chunked(
-                        val_features,
+                    let y = data::chunked_inputs(
+                        &[(val_features, ctx.rate), (&val_curve, 1)],
                         val.frames,
-                        ctx.rate,
                         INFER_CHUNK,
                         INFER_OVERLAP,
-                        &|x| keynet.forward(x, false),
+                        &|x| keynet.forward(&x[0], &x[1], false),
                     );
-                    f64::try_from(key_loss(&y, &val.key_soft, &val.key_mask, &val.slopes))
-                        .unwrap_or(f64::NAN)
+                    // What the keys are for: 1 - key_f1 of the keys inference would pick (the
+                    // focal loss mostly measures calibration), plus the slope error.
+                    let (_, slope) = key_loss(&y, &val.key_soft, &val.key_mask, &val.slopes);
+                    let prob = data::columns(&y.select(-1, 0).sigmoid())
+                        .into_iter()
+                        .map(|c| c.into_iter().map(|v| v as f32).collect())
+                        .collect::<Vec<Vec<f32>>>();
+                    1.0 - picked_key_f1(&prob, &val_counts, val, kc.min_spacing)
+                        + f64::try_from(slope).unwrap_or(f64::NAN)
                 })
             };
             fit(
@@ -856,6 +877,68 @@ fn augment(x: &Tensor, aug: &Augment, gain_band: &Tensor, rng: &mut Rng) -> Tens
             * Tensor::from_slice(&fm)
                 .to_device(dev)
                 .view([b as i64, 1, f as i64]);
+    }
+    x
+}
+
+/// F1 of KeyNet's keys as inference picks them (per channel the `counts[c]` strongest peaks of
+/// `prob`, `[channel][frame]`) against the take's truth keys, within the metrics' +-2 frames.
+fn picked_key_f1(
+    prob: &[Vec<f32>],
+    counts: &[usize],
+    take: &TakeTensors,
+    min_spacing: usize,
+) -> f64 {
+    let truth: usize = take.key_frames.iter().map(Vec::len).sum();
+    let (mut matched, mut picked) = (0, 0);
+    for ((p, keys), &count) in prob.iter().zip(&take.key_frames).zip(counts) {
+        let frames: Vec<f64> = crate::controls::pick_top_keys(p, count, min_spacing)
+            .into_iter()
+            .map(|f| (f as i64 + take.start_frame) as f64)
+            .collect();
+        matched += metrics::matched_keys(keys, &frames, metrics::KEY_MATCH_FRAMES);
+        picked += frames.len();
+    }
+    2.0 * matched as f64 / (picked + truth).max(1) as f64
+}
+
+/// KeyNet's training curve: the truth `[batch, len, channels]` (normalised) made to look decoded:
+/// noise, then Gaussian smoothing, the motion shrunk towards the mean, a small shift in time.
+fn degrade_curve(v: &Tensor, aug: &CurveAugment, rng: &mut Rng) -> Tensor {
+    let size = v.size();
+    let (b, n, c) = (size[0], size[1], size[2]);
+    let mut x = if aug.noise > 0.0 {
+        v + v.randn_like() * aug.noise
+    } else {
+        v.shallow_clone()
+    };
+    let sigma = aug.smooth * rng.unit();
+    if sigma > 0.25 {
+        let radius = (3.0 * sigma).ceil() as i64;
+        let kernel: Vec<f32> = (-radius..=radius)
+            .map(|t| (-(t * t) as f64 / (2.0 * sigma * sigma)).exp() as f32)
+            .collect();
+        let total: f32 = kernel.iter().sum();
+        let kernel: Vec<f32> = kernel.iter().map(|k| k / total).collect();
+        let weight = Tensor::from_slice(&kernel)
+            .view([1, 1, 2 * radius + 1])
+            .to_device(v.device());
+        // Zero padding is the training mean: the chunk's ends ease towards rest.
+        x = x
+            .permute([0, 2, 1])
+            .reshape([b * c, 1, n])
+            .conv1d(&weight, None::<Tensor>, [1], [radius], [1], 1)
+            .reshape([b, c, n])
+            .permute([0, 2, 1]);
+    }
+    if aug.shrink < 1.0 {
+        x = x * (aug.shrink + (1.0 - aug.shrink) * rng.unit());
+    }
+    if aug.shift > 0 {
+        let s = rng.below(2 * aug.shift + 1) as i64 - aug.shift as i64;
+        if s != 0 {
+            x = x.roll([s], [1]);
+        }
     }
     x
 }
@@ -1190,4 +1273,51 @@ fn emotion_probe(
         prior_accuracy: prior_ok / prior_n.max(1.0),
         swapped_accuracy: swap_ok / swap_n.max(1.0),
     }))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sine(frames: i64) -> Tensor {
+        (Tensor::arange(frames, (Kind::Float, Device::Cpu)) * 0.7)
+            .sin()
+            .view([1, frames, 1])
+    }
+
+    #[test]
+    fn a_degraded_curve_is_smaller_and_smoother_and_no_augmentation_keeps_it() {
+        let v = sine(64);
+        let none = CurveAugment {
+            smooth: 0.0,
+            shrink: 1.0,
+            noise: 0.0,
+            shift: 0,
+        };
+        let same = degrade_curve(&v, &none, &mut Rng(1));
+        assert!(same.allclose(&v, 1e-6, 1e-6, false));
+        let strong = CurveAugment {
+            smooth: 3.0,
+            shrink: 0.5,
+            noise: 0.0,
+            shift: 0,
+        };
+        // Draws until the smoothing applies (sigma above a quarter frame).
+        let mut rng = Rng(7);
+        let d = degrade_curve(&v, &strong, &mut rng);
+        let amplitude = |t: &Tensor| f64::try_from(t.abs().max()).unwrap();
+        let roughness = |t: &Tensor| {
+            let n = t.size()[1];
+            let dd = t.narrow(1, 2, n - 2) - t.narrow(1, 1, n - 2) * 2.0 + t.narrow(1, 0, n - 2);
+            f64::try_from(dd.abs().mean(Kind::Float)).unwrap()
+        };
+        assert!(amplitude(&d) < amplitude(&v));
+        assert!(
+            roughness(&d) < 0.9 * roughness(&v),
+            "{} vs {}",
+            roughness(&d),
+            roughness(&v)
+        );
+        assert_eq!(d.size(), v.size());
+    }
 }
