@@ -36,10 +36,19 @@ pub struct PartDense {
     /// `[channel][frame]` KeyNet's in and out slopes (value units per frame).
     pub in_slope: Vec<Vec<f64>>,
     pub out_slope: Vec<Vec<f64>>,
+    /// `[channel][frame]` the curve KeyNet read (decoded with the neutral condition), where it
+    /// differs from `values` (an emotion mix); `None`: it is `values`.
+    #[serde(skip)]
+    pub neutral_values: Option<Vec<Vec<f64>>>,
+}
+
+impl PartDense {
     /// `[channel]` how many keys KeyNet places at key density 1: as many as the reduction rule
-    /// puts on the curve KeyNet reads, so that the count follows each channel's motion in this
+    /// puts on the curve KeyNet read, so that the count follows each channel's motion in this
     /// take (KeyNet decides where they go).
-    pub key_counts: Vec<usize>,
+    pub fn key_counts(&self) -> Vec<usize> {
+        rule_key_counts(self.neutral_values.as_ref().unwrap_or(&self.values))
+    }
 }
 
 /// What to infer.
@@ -230,7 +239,12 @@ pub fn part_dense(
     let _guard = tch::no_grad_guard();
     let z = nets.audio.forward_take(features, frames, rate);
     let values = nets.cvae.decode(&z, cond);
-    let curve = keynet_curve(nets, &z, cond);
+    let neutral = f64::try_from(cond.abs().max()).is_ok_and(|m| m == 0.0);
+    let curve = if neutral {
+        values.shallow_clone()
+    } else {
+        keynet_curve(nets, &z, cond)
+    };
     let k = data::chunked_inputs(
         &[(features, rate), (&curve, 1)],
         frames,
@@ -239,17 +253,9 @@ pub fn part_dense(
         &|x| nets.keys.forward(&x[0], &x[1], false),
     );
     let prob = k.select(2, 0).sigmoid();
-    let denorm = |cols: Vec<Vec<f64>>, shift: bool| -> Vec<Vec<f64>> {
-        cols.into_iter()
-            .enumerate()
-            .map(|(c, col)| {
-                col.into_iter()
-                    .map(|v| v * header.std[c] + if shift { header.mean[c] } else { 0.0 })
-                    .collect()
-            })
-            .collect()
+    let denorm = |cols: Vec<Vec<f64>>, shift: bool| {
+        value_units(cols, shift.then_some(header.mean.as_slice()), &header.std)
     };
-    let key_counts = rule_key_counts(&curve, &header.mean, &header.std);
     let key_prob = data::columns(&prob)
         .into_iter()
         .map(|c| c.into_iter().map(|v| v as f32).collect())
@@ -261,20 +267,29 @@ pub fn part_dense(
         key_prob,
         in_slope: denorm(data::columns(&k.select(2, 1)), false),
         out_slope: denorm(data::columns(&k.select(2, 2)), false),
-        key_counts,
+        neutral_values: (!neutral).then(|| denorm(data::columns(&curve), true)),
     }
 }
 
-/// Per channel, how many keys the reduction rule puts on a normalised curve `[frames, channels]`.
-pub fn rule_key_counts(curve: &Tensor, mean: &[f64], std: &[f64]) -> Vec<usize> {
-    let rule = crate::curve::Reduction::default();
-    data::columns(curve)
-        .into_iter()
+/// Normalised `[channel][frame]` columns back to value units: times each channel's `std`, plus
+/// its `mean` (none for slopes).
+pub fn value_units(cols: Vec<Vec<f64>>, mean: Option<&[f64]>, std: &[f64]) -> Vec<Vec<f64>> {
+    cols.into_iter()
         .enumerate()
         .map(|(c, col)| {
-            let values: Vec<f64> = col.into_iter().map(|v| v * std[c] + mean[c]).collect();
-            rule.reduce(&values, 0.0).len()
+            let shift = mean.map_or(0.0, |m| m[c]);
+            col.into_iter().map(|v| v * std[c] + shift).collect()
         })
+        .collect()
+}
+
+/// Per channel, how many keys the reduction rule puts on a curve (`[channel][frame]`, value
+/// units).
+pub fn rule_key_counts(channels: &[Vec<f64>]) -> Vec<usize> {
+    let rule = crate::curve::Reduction::default();
+    channels
+        .iter()
+        .map(|values| rule.reduce(values, 0.0).len())
         .collect()
 }
 
@@ -300,6 +315,10 @@ pub fn part_keys(
     let sigma = controls::smooth_sigma(part, &dense.part, settings);
     let filters = settings.filters.clone().unwrap_or_default();
     let density = settings.key_density.unwrap_or(1.0);
+    let key_counts = match keying {
+        Keying::KeyNet | Keying::Auto => dense.key_counts(),
+        Keying::Reduction | Keying::EveryFrame => Vec::new(),
+    };
     let reduction = crate::curve::Reduction::default().with_density(density);
     let tangent = filters.tangent.unwrap_or(match header.slopes {
         SlopeSource::Keynet => TangentFilter::Model,
@@ -316,7 +335,7 @@ pub fn part_keys(
             let mut frames = match keying {
                 Keying::KeyNet | Keying::Auto => controls::pick_top_keys(
                     &dense.key_prob[c],
-                    (dense.key_counts[c] as f64 * density).round() as usize,
+                    (key_counts[c] as f64 * density).round() as usize,
                     min_spacing,
                 ),
                 Keying::EveryFrame => (0..n).collect(),

@@ -641,7 +641,11 @@ fn train_part(
                 let z = nets.audio.forward_take(val_features, val.frames, ctx.rate);
                 keynet_curve(&nets, &z, &val.cond)
             });
-            let val_counts = crate::infer::rule_key_counts(&val_curve, &mean, &std);
+            let val_counts = crate::infer::rule_key_counts(&crate::infer::value_units(
+                data::columns(&val_curve),
+                Some(&mean),
+                &std,
+            ));
             let mut valf = || {
                 tch::no_grad(|| {
                     let y = data::chunked_inputs(
