@@ -252,14 +252,10 @@ pub fn part_dense(
         INFER_OVERLAP,
         &|x| nets.keys.forward(&x[0], &x[1], false),
     );
-    let prob = k.select(2, 0).sigmoid();
     let denorm = |cols: Vec<Vec<f64>>, shift: bool| {
         value_units(cols, shift.then_some(header.mean.as_slice()), &header.std)
     };
-    let key_prob = data::columns(&prob)
-        .into_iter()
-        .map(|c| c.into_iter().map(|v| v as f32).collect())
-        .collect();
+    let key_prob = key_probabilities(&k);
     PartDense {
         part: header.name.clone(),
         channels: header.channels.clone(),
@@ -269,6 +265,14 @@ pub fn part_dense(
         out_slope: denorm(data::columns(&k.select(2, 2)), false),
         neutral_values: (!neutral).then(|| denorm(data::columns(&curve), true)),
     }
+}
+
+/// KeyNet's whole-take output `[frames, channels, 3]` -> `[channel][frame]` key probability.
+pub fn key_probabilities(k: &Tensor) -> Vec<Vec<f32>> {
+    data::columns(&k.select(-1, 0).sigmoid())
+        .into_iter()
+        .map(|c| c.into_iter().map(|v| v as f32).collect())
+        .collect()
 }
 
 /// Normalised `[channel][frame]` columns back to value units: times each channel's `std`, plus

@@ -104,17 +104,7 @@ pub fn score(truth: &[Series], pred: &[Series], train_mean: &[f64]) -> Scores {
         truth_keys += t.key_frames.len();
     }
     let ratio = |a: f64, b: f64| if b > 0.0 { a / b } else { f64::NAN };
-    let precision = ratio(tp as f64, pred_keys as f64);
-    let recall = ratio(tp as f64, truth_keys as f64);
-    let key_f1 = if tp == 0 {
-        if pred_keys + truth_keys == 0 {
-            f64::NAN
-        } else {
-            0.0
-        }
-    } else {
-        2.0 * precision * recall / (precision + recall)
-    };
+    let key_f1 = key_f1(tp, pred_keys, truth_keys);
     Scores {
         skill: 1.0 - ratio(sse, sse_mean),
         mae: ratio(abs, n as f64),
@@ -163,6 +153,18 @@ fn pearson(a: &[f64], b: &[f64]) -> f64 {
     } else {
         cov / (va * vb).sqrt()
     }
+}
+
+/// F1 of `matched` keys out of `predicted` and `truth` keys (NaN when there are none at all).
+pub fn key_f1(matched: usize, predicted: usize, truth: usize) -> f64 {
+    if matched == 0 {
+        return if predicted + truth == 0 {
+            f64::NAN
+        } else {
+            0.0
+        };
+    }
+    2.0 * matched as f64 / (predicted + truth) as f64
 }
 
 /// Size of the largest one-to-one matching of key frames within `tolerance`. Both lists are

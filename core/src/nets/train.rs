@@ -658,10 +658,7 @@ fn train_part(
                     // What the keys are for: 1 - key_f1 of the keys inference would pick (the
                     // focal loss mostly measures calibration), plus the slope error.
                     let (_, slope) = key_loss(&y, &val.key_soft, &val.key_mask, &val.slopes);
-                    let prob = data::columns(&y.select(-1, 0).sigmoid())
-                        .into_iter()
-                        .map(|c| c.into_iter().map(|v| v as f32).collect())
-                        .collect::<Vec<Vec<f32>>>();
+                    let prob = crate::infer::key_probabilities(&y);
                     1.0 - picked_key_f1(&prob, &val_counts, val, kc.min_spacing)
                         + f64::try_from(slope).unwrap_or(f64::NAN)
                 })
@@ -903,7 +900,7 @@ fn picked_key_f1(
         matched += metrics::matched_keys(keys, &frames, metrics::KEY_MATCH_FRAMES);
         picked += frames.len();
     }
-    2.0 * matched as f64 / (picked + truth).max(1) as f64
+    metrics::key_f1(matched, picked, truth)
 }
 
 /// KeyNet's training curve: the truth `[batch, len, channels]` (normalised) made to look decoded:
