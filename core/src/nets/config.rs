@@ -95,6 +95,12 @@ impl TrainConfig {
                 return Err(format!("{name}.encoder.dropout must be in [0, 1)"));
             }
         }
+        let ca = &self.keys.curve_augment;
+        if !(ca.smooth >= 0.0 && ca.noise >= 0.0 && (0.0..=1.0).contains(&ca.shrink)) {
+            return Err(
+                "keys.curve_augment: smooth and noise must be >= 0 and shrink in [0, 1]".into(),
+            );
+        }
         if self.keys.curve_input && self.keys.curve_hidden < 1 {
             return Err("keys.curve_hidden must be positive when keys.curve_input is on".into());
         }
@@ -454,5 +460,14 @@ mod tests {
         old.as_object_mut().unwrap().remove("curve_input");
         let read: KeyNetConfig = serde_json::from_value(old).unwrap();
         assert!(!read.curve_input);
+    }
+
+    #[test]
+    fn a_curve_augmentation_that_would_grow_the_motion_is_refused() {
+        let mut c = TrainConfig::default();
+        assert!(c.validate().is_ok());
+        c.keys.curve_augment.shrink = 1.5;
+        let e = c.validate().unwrap_err();
+        assert!(e.contains("keys.curve_augment"), "{e}");
     }
 }
