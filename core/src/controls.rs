@@ -79,10 +79,26 @@ pub fn pick_keys(prob: &[f32], threshold: f64, min_spacing: usize) -> Vec<usize>
 }
 
 /// The `count` strongest keys of [`pick_keys`] at any threshold (the two ends always among
-/// them), in frame order.
-pub fn pick_top_keys(prob: &[f32], count: usize, min_spacing: usize) -> Vec<usize> {
+/// them), in frame order. Where `prob` has fewer peaks than `count` (a channel keyed every 2-3
+/// frames, where the probability's peaks merge), the rest comes from `fill` (the reduction rule's
+/// frames on the decoded curve), the ones `prob` rates highest first, `min_spacing` from the rest.
+pub fn pick_top_keys(prob: &[f32], count: usize, min_spacing: usize, fill: &[usize]) -> Vec<usize> {
+    let count = count.max(2);
     let mut keys = ranked_keys(prob, 0.0, min_spacing);
-    keys.truncate(count.max(2));
+    keys.truncate(count);
+    if keys.len() < count {
+        let mut extra: Vec<usize> = fill.iter().copied().filter(|&t| t < prob.len()).collect();
+        extra.sort_by(|&a, &b| prob[b].total_cmp(&prob[a]).then(a.cmp(&b)));
+        let spacing = min_spacing.max(1);
+        for t in extra {
+            if keys.len() >= count {
+                break;
+            }
+            if keys.iter().all(|&k| k.abs_diff(t) >= spacing) {
+                keys.push(t);
+            }
+        }
+    }
     keys.sort_unstable();
     keys
 }
@@ -284,11 +300,26 @@ mod tests {
     #[test]
     fn top_keys_are_the_strongest_peaks_with_the_ends() {
         let p = [0.1, 0.2, 0.1, 0.7, 0.1, 0.4, 0.1, 0.9, 0.1, 0.1];
-        assert_eq!(pick_top_keys(&p, 3, 2), vec![0, 7, 9]);
-        assert_eq!(pick_top_keys(&p, 4, 2), vec![0, 3, 7, 9]);
+        assert_eq!(pick_top_keys(&p, 3, 2, &[]), vec![0, 7, 9]);
+        assert_eq!(pick_top_keys(&p, 4, 2, &[]), vec![0, 3, 7, 9]);
         // More asked than there are peaks: every peak; fewer than the ends: the ends.
-        assert_eq!(pick_top_keys(&p, 50, 2), pick_keys(&p, 0.0, 2));
-        assert_eq!(pick_top_keys(&p, 0, 2), vec![0, 9]);
+        assert_eq!(pick_top_keys(&p, 50, 2, &[]), pick_keys(&p, 0.0, 2));
+        assert_eq!(pick_top_keys(&p, 0, 2, &[1, 5]), vec![0, 9]);
+    }
+
+    #[test]
+    fn missing_peaks_are_filled_from_the_rule_frames_keynet_rates_highest() {
+        let p = [
+            0.1, 0.1, 0.2, 0.7, 0.1, 0.4, 0.1, 0.9, 0.3, 0.25, 0.2, 0.15, 0.1, 0.05,
+        ];
+        // Peaks 3, 5, 7 and the ends make five keys. The sixth comes from the fill: 9 before 11
+        // (KeyNet rates it higher), never 2 (one frame from the key at 3).
+        let fill = [2, 11, 9];
+        assert_eq!(pick_top_keys(&p, 6, 2, &fill), vec![0, 3, 5, 7, 9, 13]);
+        assert_eq!(pick_top_keys(&p, 7, 2, &fill), vec![0, 3, 5, 7, 9, 11, 13]);
+        assert_eq!(pick_top_keys(&p, 9, 2, &fill), vec![0, 3, 5, 7, 9, 11, 13]);
+        // Enough peaks: the fill is not read.
+        assert_eq!(pick_top_keys(&p, 4, 2, &fill), vec![0, 3, 7, 13]);
     }
 
     #[test]

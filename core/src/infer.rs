@@ -43,11 +43,11 @@ pub struct PartDense {
 }
 
 impl PartDense {
-    /// `[channel]` how many keys KeyNet places at key density 1: as many as the reduction rule
-    /// puts on the curve KeyNet read, so that the count follows each channel's motion in this
-    /// take (KeyNet decides where they go).
-    pub fn key_counts(&self) -> Vec<usize> {
-        rule_key_counts(self.neutral_values.as_ref().unwrap_or(&self.values))
+    /// `[channel]` the reduction rule's key frames on the curve KeyNet read. KeyNet places as
+    /// many keys as there are (times the density), so that the count follows each channel's
+    /// motion in this take, and KeyNet decides where they go.
+    pub fn rule_frames(&self) -> Vec<Vec<usize>> {
+        rule_key_frames(self.neutral_values.as_ref().unwrap_or(&self.values))
     }
 }
 
@@ -287,13 +287,17 @@ pub fn value_units(cols: Vec<Vec<f64>>, mean: Option<&[f64]>, std: &[f64]) -> Ve
         .collect()
 }
 
-/// Per channel, how many keys the reduction rule puts on a curve (`[channel][frame]`, value
-/// units).
-pub fn rule_key_counts(channels: &[Vec<f64>]) -> Vec<usize> {
+/// Per channel, the frames the reduction rule keys on a curve (`[channel][frame]`, value units).
+pub fn rule_key_frames(channels: &[Vec<f64>]) -> Vec<Vec<usize>> {
     let rule = crate::curve::Reduction::default();
     channels
         .iter()
-        .map(|values| rule.reduce(values, 0.0).len())
+        .map(|values| {
+            rule.reduce(values, 0.0)
+                .iter()
+                .map(|k| k.frame as usize)
+                .collect()
+        })
         .collect()
 }
 
@@ -305,7 +309,7 @@ pub fn keynet_curve(nets: &PartNets, z: &Tensor, cond: &Tensor) -> Tensor {
 }
 
 /// A part's keys through the controls: smoothing, value filter, KeyNet keys (per channel the
-/// density times [`PartDense::key_counts`] strongest peaks), the animation rate, then tangents
+/// density times as many strongest peaks as [`PartDense::rule_frames`]), the animation rate, then tangents
 /// (or stepped keys).
 pub fn part_keys(
     dense: &PartDense,
@@ -319,8 +323,8 @@ pub fn part_keys(
     let sigma = controls::smooth_sigma(part, &dense.part, settings);
     let filters = settings.filters.clone().unwrap_or_default();
     let density = settings.key_density.unwrap_or(1.0);
-    let key_counts = match keying {
-        Keying::KeyNet | Keying::Auto => dense.key_counts(),
+    let rule_frames = match keying {
+        Keying::KeyNet | Keying::Auto => dense.rule_frames(),
         Keying::Reduction | Keying::EveryFrame => Vec::new(),
     };
     let reduction = crate::curve::Reduction::default().with_density(density);
@@ -339,8 +343,9 @@ pub fn part_keys(
             let mut frames = match keying {
                 Keying::KeyNet | Keying::Auto => controls::pick_top_keys(
                     &dense.key_prob[c],
-                    (key_counts[c] as f64 * density).round() as usize,
+                    (rule_frames[c].len() as f64 * density).round() as usize,
                     min_spacing,
+                    &rule_frames[c],
                 ),
                 Keying::EveryFrame => (0..n).collect(),
                 Keying::Reduction => reduction

@@ -325,7 +325,11 @@ impl Default for AudioNetConfig {
             latent_weight: 0.1,
             value_weight: 1.0,
             velocity_weight: 1.0,
-            corr_weight: 0.0,
+            // The value MSE (raw units) leaves the channels that move little in training near
+            // still; on FACEGOOD 0.3 lifted the two folds' key-file corr from 0.32 to 0.35 and
+            // skill from 0.22 to 0.27; 1.0 reached corr 0.39 but skill 0.23 and jitter 0.43
+            // (docs/networks.md).
+            corr_weight: 0.3,
             channel_weight_power: 1.0,
             chunk: 96,
             batch: 16,

@@ -641,7 +641,7 @@ fn train_part(
                 let z = nets.audio.forward_take(val_features, val.frames, ctx.rate);
                 keynet_curve(&nets, &z, &val.cond)
             });
-            let val_counts = crate::infer::rule_key_counts(&crate::infer::value_units(
+            let val_rule_frames = crate::infer::rule_key_frames(&crate::infer::value_units(
                 data::columns(&val_curve),
                 Some(&mean),
                 &std,
@@ -659,7 +659,7 @@ fn train_part(
                     // focal loss mostly measures calibration), plus the slope error.
                     let (_, slope) = key_loss(&y, &val.key_soft, &val.key_mask, &val.slopes);
                     let prob = crate::infer::key_probabilities(&y);
-                    1.0 - picked_key_f1(&prob, &val_counts, val, kc.min_spacing)
+                    1.0 - picked_key_f1(&prob, &val_rule_frames, val, kc.min_spacing)
                         + f64::try_from(slope).unwrap_or(f64::NAN)
                 })
             };
@@ -882,18 +882,19 @@ fn augment(x: &Tensor, aug: &Augment, gain_band: &Tensor, rng: &mut Rng) -> Tens
     x
 }
 
-/// F1 of KeyNet's keys as inference picks them (per channel the `counts[c]` strongest peaks of
-/// `prob`, `[channel][frame]`) against the take's truth keys, within the metrics' +-2 frames.
+/// F1 of KeyNet's keys as inference picks them (per channel as many of the strongest peaks of
+/// `prob`, `[channel][frame]`, as the rule's frames, filled from them) against the take's truth
+/// keys, within the metrics' +-2 frames.
 fn picked_key_f1(
     prob: &[Vec<f32>],
-    counts: &[usize],
+    rule_frames: &[Vec<usize>],
     take: &TakeTensors,
     min_spacing: usize,
 ) -> f64 {
     let truth: usize = take.key_frames.iter().map(Vec::len).sum();
     let (mut matched, mut picked) = (0, 0);
-    for ((p, keys), &count) in prob.iter().zip(&take.key_frames).zip(counts) {
-        let frames: Vec<f64> = crate::controls::pick_top_keys(p, count, min_spacing)
+    for ((p, keys), rule) in prob.iter().zip(&take.key_frames).zip(rule_frames) {
+        let frames: Vec<f64> = crate::controls::pick_top_keys(p, rule.len(), min_spacing, rule)
             .into_iter()
             .map(|f| (f as i64 + take.start_frame) as f64)
             .collect();
