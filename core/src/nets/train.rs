@@ -319,11 +319,18 @@ fn seed_everything(config: &TrainConfig) {
 /// Each network's training draws (dropout, noise) from its own seed, so that changing one
 /// network's design leaves the others' training as it was.
 fn seed_network(config: &TrainConfig, part: &str, net: Net) {
-    let salt = match net {
-        Net::Cvae => 0x0C0A_E000,
-        Net::AudioNet => 0x0A0D_1000,
-        Net::KeyNet => 0x0CEF_5000,
-    };
+    seed_draws(
+        config,
+        part,
+        match net {
+            Net::Cvae => 0x0C0A_E000,
+            Net::AudioNet => 0x0A0D_1000,
+            Net::KeyNet => 0x0CEF_5000,
+        },
+    );
+}
+
+fn seed_draws(config: &TrainConfig, part: &str, salt: u64) {
     tch::manual_seed((config.seed ^ hash_name(part) ^ salt) as i64 & i64::MAX);
 }
 
@@ -418,6 +425,9 @@ fn train_part(
         })
         .collect();
 
+    // Every part's weights start from the run's seed, so that a part's initial weights do not
+    // depend on how much the parts trained before it drew.
+    tch::manual_seed(config.seed as i64);
     let mut nets = PartNets::new(config, c, n_cond, ctx.bands, ctx.device);
     if let Some((p, i)) = parent {
         nets.load(p.part_blobs(i), ctx.part)?;
@@ -747,6 +757,9 @@ fn train_part(
             ctx.part
         ));
     }
+    // The probe draws from its own seed: its classifier and samples must not move when a
+    // network's training changes how many numbers it drew.
+    seed_draws(config, ctx.part, 0x0E40_7000);
     metrics_out.emotion = emotion_probe(&nets, &tensors, val_index, ctx)?;
     if let Some(e) = &metrics_out.emotion {
         progress.message(&format!(
