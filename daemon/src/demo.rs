@@ -35,7 +35,8 @@ impl Default for DemoOptions {
         DemoOptions {
             out: PathBuf::from("audio2rig-demo"),
             shots: 5,
-            seconds_per_shot: 20.0,
+            // 15 s shots keep the whole demo, full config, near 2.5 min on 2 cores (20 s took 3).
+            seconds_per_shot: 15.0,
             config: TrainConfig::default(),
             progress: true,
             device: tch::Device::Cpu,
