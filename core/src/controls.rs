@@ -55,9 +55,35 @@ pub fn smooth_sigma(part: Option<&Part>, part_name: &str, settings: &Settings) -
         .unwrap_or_else(|| part.map_or(0.0, |p| p.smooth))
 }
 
+/// Unnormalised Gaussian weights of `sigma` frames at offsets `-r..=r`, `r = ceil(3 sigma)`.
+pub fn gaussian_kernel(sigma: f64) -> Vec<f64> {
+    let radius = (3.0 * sigma).ceil() as isize;
+    (-radius..=radius)
+        .map(|k| (-(k * k) as f64 / (2.0 * sigma * sigma)).exp())
+        .collect()
+}
+
 /// Gaussian smoothing with sigma in frames (edges renormalised); sigma 0 returns the input.
 pub fn gaussian_smooth(values: &[f64], sigma: f64) -> Vec<f64> {
-    crate::synthetic::gaussian_smooth(values, sigma)
+    if sigma <= 0.0 || values.is_empty() {
+        return values.to_vec();
+    }
+    let weights = gaussian_kernel(sigma);
+    let radius = (weights.len() / 2) as isize;
+    let n = values.len() as isize;
+    (0..n)
+        .map(|i| {
+            let (mut sum, mut norm) = (0.0, 0.0);
+            for (w, k) in weights.iter().zip(-radius..=radius) {
+                let j = i + k;
+                if (0..n).contains(&j) {
+                    sum += w * values[j as usize];
+                    norm += w;
+                }
+            }
+            sum / norm
+        })
+        .collect()
 }
 
 /// The value filter applied to every sample of a dense curve.
@@ -86,19 +112,8 @@ pub fn pick_top_keys(prob: &[f32], count: usize, min_spacing: usize, fill: &[usi
     let count = count.max(2);
     let mut keys = ranked_keys(prob, 0.0, min_spacing);
     keys.truncate(count);
-    if keys.len() < count {
-        let mut extra: Vec<usize> = fill.iter().copied().filter(|&t| t < prob.len()).collect();
-        extra.sort_by(|&a, &b| prob[b].total_cmp(&prob[a]).then(a.cmp(&b)));
-        let spacing = min_spacing.max(1);
-        for t in extra {
-            if keys.len() >= count {
-                break;
-            }
-            if keys.iter().all(|&k| k.abs_diff(t) >= spacing) {
-                keys.push(t);
-            }
-        }
-    }
+    let extra = fill.iter().copied().filter(|&t| t < prob.len()).collect();
+    add_spaced(&mut keys, extra, prob, min_spacing, count);
     keys.sort_unstable();
     keys
 }
@@ -113,19 +128,34 @@ fn ranked_keys(prob: &[f32], threshold: f64, min_spacing: usize) -> Vec<usize> {
     if n > 1 {
         keys.push(n - 1);
     }
-    let mut candidates: Vec<usize> = (1..n.saturating_sub(1))
+    let candidates: Vec<usize> = (1..n.saturating_sub(1))
         .filter(|&t| {
             f64::from(prob[t]) >= threshold && prob[t] >= prob[t - 1] && prob[t] > prob[t + 1]
         })
         .collect();
+    add_spaced(&mut keys, candidates, prob, min_spacing, usize::MAX);
+    keys
+}
+
+/// Adds `candidates` to `keys`, the ones `prob` rates highest first, each at least `min_spacing`
+/// frames from every key, until there are `limit` keys.
+fn add_spaced(
+    keys: &mut Vec<usize>,
+    mut candidates: Vec<usize>,
+    prob: &[f32],
+    min_spacing: usize,
+    limit: usize,
+) {
     candidates.sort_by(|&a, &b| prob[b].total_cmp(&prob[a]).then(a.cmp(&b)));
     let spacing = min_spacing.max(1);
     for t in candidates {
+        if keys.len() >= limit {
+            break;
+        }
         if keys.iter().all(|&k| k.abs_diff(t) >= spacing) {
             keys.push(t);
         }
     }
-    keys
 }
 
 /// The threshold whose keys over all channels number closest to `target` (bisection: the count

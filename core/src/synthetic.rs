@@ -6,6 +6,7 @@
 use std::collections::BTreeMap;
 use std::f64::consts::TAU;
 
+use crate::controls::gaussian_smooth;
 use crate::curve::{self, Key, Reduction};
 
 /// Sample rate of the synthetic audio (the features' rate, so no resampling is involved).
@@ -191,31 +192,6 @@ pub fn shot(seed: u64, seconds: f64, fps: f64, start_frame: i64, sadness: f64) -
         emotion,
         channels,
     }
-}
-
-/// Gaussian smoothing with sigma in frames (edges renormalised).
-pub fn gaussian_smooth(values: &[f64], sigma: f64) -> Vec<f64> {
-    if sigma <= 0.0 || values.is_empty() {
-        return values.to_vec();
-    }
-    let radius = (3.0 * sigma).ceil() as isize;
-    let weights: Vec<f64> = (-radius..=radius)
-        .map(|k| (-(k * k) as f64 / (2.0 * sigma * sigma)).exp())
-        .collect();
-    let n = values.len() as isize;
-    (0..n)
-        .map(|i| {
-            let (mut sum, mut norm) = (0.0, 0.0);
-            for (w, k) in weights.iter().zip(-radius..=radius) {
-                let j = i + k;
-                if (0..n).contains(&j) {
-                    sum += w * values[j as usize];
-                    norm += w;
-                }
-            }
-            sum / norm
-        })
-        .collect()
 }
 
 #[cfg(test)]

@@ -35,7 +35,7 @@ impl Default for DemoOptions {
         DemoOptions {
             out: PathBuf::from("audio2rig-demo"),
             shots: 5,
-            // 15 s shots keep the whole demo, full config, near 2.5 min on 2 cores (20 s took 3).
+            // 15 s shots keep the whole demo, full config, near 100 s on 2 cores (20 s took 3 min).
             seconds_per_shot: 15.0,
             config: TrainConfig::default(),
             progress: true,

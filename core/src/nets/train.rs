@@ -929,10 +929,11 @@ fn degrade_curve(v: &Tensor, aug: &CurveAugment, rng: &mut Rng) -> Tensor {
     };
     let sigma = aug.smooth * rng.unit();
     if sigma > 0.25 {
-        let radius = (3.0 * sigma).ceil() as i64;
-        let kernel: Vec<f32> = (-radius..=radius)
-            .map(|t| (-(t * t) as f64 / (2.0 * sigma * sigma)).exp() as f32)
+        let kernel: Vec<f32> = crate::controls::gaussian_kernel(sigma)
+            .into_iter()
+            .map(|w| w as f32)
             .collect();
+        let radius = (kernel.len() / 2) as i64;
         let total: f32 = kernel.iter().sum();
         let kernel: Vec<f32> = kernel.iter().map(|k| k / total).collect();
         let weight = Tensor::from_slice(&kernel)
