@@ -151,14 +151,58 @@ impl AudioEnsemble {
         mean_values(&outs, cvae, cond)
     }
 
-    /// Every member's output on a whole take.
+    /// Every member's output on a whole take, the members on threads of their own: one
+    /// member's passes are too small to keep a second core busy, and inference speed (500x real
+    /// time and more) is part of the product.
     pub fn outputs_take(&self, features: &Tensor, frames: usize, rate: usize) -> Vec<AudioOut> {
+        if self.members.len() == 1 {
+            return vec![self.members[0].forward_take(features, frames, rate)];
+        }
+        let members: Vec<SharedNet> = self.members.iter().map(SharedNet).collect();
+        std::thread::scope(|scope| {
+            let running: Vec<_> = members
+                .iter()
+                .map(|m| {
+                    let features = features.shallow_clone();
+                    scope.spawn(move || {
+                        // Grad mode is per thread in libtorch.
+                        let _guard = tch::no_grad_guard();
+                        m.0.forward_take(&features, frames, rate)
+                    })
+                })
+                .collect();
+            running
+                .into_iter()
+                .map(|r| r.join().unwrap_or_else(|e| std::panic::resume_unwind(e)))
+                .collect()
+        })
+    }
+
+    /// Every member's output on a whole take, one member after the other (the reference for
+    /// [`Self::outputs_take`]'s threads).
+    pub fn outputs_take_serial(
+        &self,
+        features: &Tensor,
+        frames: usize,
+        rate: usize,
+    ) -> Vec<AudioOut> {
         self.members
             .iter()
             .map(|m| m.forward_take(features, frames, rate))
             .collect()
     }
 }
+
+/// An AudioNet that several threads run at once for inference.
+struct SharedNet<'a>(&'a AudioNet);
+
+// SAFETY: `Tensor` is not `Sync` because a tensor can be written in place. `SharedNet` is only
+// used by `outputs_take`, whose threads run `forward_take` without gradients: every op there
+// reads the weights and writes new tensors, and libtorch's reference counts are atomic, so
+// concurrent reads of the same weights are sound.
+unsafe impl Sync for SharedNet<'_> {}
+// SAFETY: as above; `Tensor` itself is `Send`.
+unsafe impl Send for SharedNet<'_> {}
 
 /// The mean over members' outputs of their values under `cond`.
 pub fn mean_values(outs: &[AudioOut], cvae: &Cvae, cond: &Tensor) -> Tensor {
@@ -168,4 +212,34 @@ pub fn mean_values(outs: &[AudioOut], cvae: &Cvae, cond: &Tensor) -> Tensor {
         .reduce(|a, b| a + b)
         .expect("an ensemble has at least one member");
     sum / outs.len() as f64
+}
+
+#[cfg(test)]
+mod tests {
+    use tch::{Device, Kind, nn};
+
+    use super::*;
+    use crate::nets::TrainConfig;
+
+    #[test]
+    fn members_on_threads_give_what_they_give_one_after_the_other() {
+        tch::manual_seed(5);
+        let mut cfg = TrainConfig::tiny().audio;
+        cfg.members = 3;
+        let vs = nn::VarStore::new(Device::Cpu);
+        let ensemble = AudioEnsemble::new(&vs.root(), 80, 4, 6, &cfg);
+        // Long enough for several windows, and for more than one batch of them.
+        let frames = (data::INFER_BATCH + 3) * data::INFER_CHUNK;
+        let features = Tensor::randn([(frames * 4) as i64, 80], (Kind::Float, Device::Cpu));
+        let _guard = tch::no_grad_guard();
+        let threaded = ensemble.outputs_take(&features, frames, 4);
+        let serial = ensemble.outputs_take_serial(&features, frames, 4);
+        assert_eq!(threaded.len(), 3);
+        for (t, s) in threaded.iter().zip(&serial) {
+            assert_eq!(t.latent.size(), vec![frames as i64, 4]);
+            assert!(t.latent.equal(&s.latent));
+        }
+        // The members differ (each has its own weights), so the comparison above means something.
+        assert!(!threaded[0].latent.equal(&threaded[1].latent));
+    }
 }

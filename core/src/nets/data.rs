@@ -13,6 +13,9 @@ use crate::dataset::Take;
 /// `INFER_CHUNK` of each.
 pub const INFER_CHUNK: usize = 96;
 pub const INFER_OVERLAP: usize = 16;
+/// At most this many windows per forward pass: a long take's intermediate tensors stay near
+/// 20 MB each instead of growing with the take (a 30-minute take made 100 MB ones).
+pub const INFER_BATCH: usize = 128;
 
 /// A deterministic generator for chunk sampling and augmentation (SplitMix64).
 #[derive(Debug, Clone)]
@@ -260,6 +263,18 @@ pub fn chunked_inputs(
     overlap: usize,
     f: &dyn Fn(&[Tensor]) -> Tensor,
 ) -> Tensor {
+    chunked_inputs_in(inputs, frames, chunk, overlap, INFER_BATCH, f)
+}
+
+/// [`chunked_inputs`], calling `f` on at most `batch` windows at a time.
+pub fn chunked_inputs_in(
+    inputs: &[(&Tensor, usize)],
+    frames: usize,
+    chunk: usize,
+    overlap: usize,
+    batch: usize,
+    f: &dyn Fn(&[Tensor]) -> Tensor,
+) -> Tensor {
     let window = chunk + 2 * overlap;
     if frames <= window {
         let whole: Vec<Tensor> = inputs.iter().map(|(t, _)| t.unsqueeze(0)).collect();
@@ -275,25 +290,29 @@ pub fn chunked_inputs(
         pieces.push((s - w0, keep));
         s += chunk;
     }
-    let windows: Vec<Tensor> = inputs
-        .iter()
-        .map(|&(t, steps)| {
-            let r = steps as i64;
-            Tensor::stack(
-                &starts
-                    .iter()
-                    .map(|&w0| t.narrow(0, w0 as i64 * r, window as i64 * r))
-                    .collect::<Vec<_>>(),
-                0,
-            )
-        })
-        .collect();
-    let y = f(&windows);
-    let parts: Vec<Tensor> = pieces
-        .iter()
-        .enumerate()
-        .map(|(i, &(off, keep))| y.get(i as i64).narrow(0, off as i64, keep as i64))
-        .collect();
+    let mut parts = Vec::with_capacity(starts.len());
+    for (starts, pieces) in starts.chunks(batch.max(1)).zip(pieces.chunks(batch.max(1))) {
+        let windows: Vec<Tensor> = inputs
+            .iter()
+            .map(|&(t, steps)| {
+                let r = steps as i64;
+                Tensor::stack(
+                    &starts
+                        .iter()
+                        .map(|&w0| t.narrow(0, w0 as i64 * r, window as i64 * r))
+                        .collect::<Vec<_>>(),
+                    0,
+                )
+            })
+            .collect();
+        let y = f(&windows);
+        parts.extend(
+            pieces
+                .iter()
+                .enumerate()
+                .map(|(i, &(off, keep))| y.get(i as i64).narrow(0, off as i64, keep as i64)),
+        );
+    }
     Tensor::cat(&parts, 0)
 }
 
@@ -327,5 +346,10 @@ mod tests {
         let pieces = chunked(&x, frames, 2, 8, 3, &f);
         assert_eq!(pieces.size(), whole.size());
         assert!(pieces.allclose(&whole, 1e-6, 1e-6, false));
+        // Windows taken a few at a time give the same frames as all at once.
+        for batch in [1, 2, 5] {
+            let batched = chunked_inputs_in(&[(&x, 2)], frames, 8, 3, batch, &|b| f(&b[0]));
+            assert!(batched.allclose(&whole, 1e-6, 1e-6, false), "batch {batch}");
+        }
     }
 }
