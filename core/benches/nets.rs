@@ -3,6 +3,7 @@ use std::time::Instant;
 
 use audio2rig_core::nets::audio_net::AudioNet;
 use audio2rig_core::nets::config::TrainConfig;
+use audio2rig_core::nets::dropout::{self, Dropout};
 use audio2rig_core::nets::key_net::KeyNet;
 use tch::nn::OptimizerConfig;
 use tch::{Device, Kind, Tensor, nn};
@@ -19,10 +20,16 @@ fn micro() {
     let net = AudioNet::new(&vs.root(), 80, 32, 25, &cfg.audio);
     let mut opt = nn::Adam::default().build(&vs, 1e-3).unwrap();
     let x = Tensor::randn([16, 96 * 4, 80], (Kind::Float, Device::Cpu));
+    let drops = dropout::generator(1);
     for (name, train) in [("fwd", false), ("fwd+bwd", true)] {
         for i in 0..4 {
             let t = Instant::now();
-            let y = net.forward(&x, train);
+            let drop = if train {
+                Dropout::On(&drops)
+            } else {
+                Dropout::Off
+            };
+            let y = net.forward(&x, &drop);
             if train {
                 opt.backward_step(&y.latent.square().mean(Kind::Float));
             }
@@ -35,7 +42,7 @@ fn micro() {
     let enc = &net.encoder;
     let t = Instant::now();
     for _ in 0..3 {
-        let _ = tch::no_grad(|| enc.forward(&x, None, false));
+        let _ = tch::no_grad(|| enc.forward(&x, None, &Dropout::Off));
     }
     println!(
         "encoder fwd: {:.1} ms",
@@ -96,7 +103,7 @@ fn micro() {
     );
     let t = Instant::now();
     for _ in 0..3 {
-        let y = k.forward(&x, &curve, true);
+        let y = k.forward(&x, &curve, &Dropout::On(&drops));
         y.sum(Kind::Float).backward();
     }
     println!(

@@ -15,6 +15,7 @@ use crate::formats::settings::{Settings, TangentFilter};
 use crate::nets::audio_net::{AudioOut, mean_values};
 use crate::nets::bundle::{Bundle, BundleHeader, KeySource, PartHeader, PartNets, SlopeSource};
 use crate::nets::data::{self, INFER_CHUNK, INFER_OVERLAP};
+use crate::nets::dropout::Dropout;
 use crate::nets::features::{self, FeatureNorm};
 use crate::{Error, Result};
 
@@ -286,7 +287,7 @@ pub fn dense_from_outputs(
             frames,
             INFER_CHUNK,
             INFER_OVERLAP,
-            &|x| nets.keys.forward(&x[0], &x[1], false),
+            &|x| nets.keys.forward(&x[0], &x[1], &Dropout::Off),
         );
         (
             key_probabilities(&k),

@@ -12,6 +12,7 @@ use audio2rig_core::formats::settings::{
 };
 use audio2rig_core::infer::{InferOptions, Keying, Model};
 use audio2rig_core::nets::bundle::KeySource;
+use audio2rig_core::nets::config::Schedule;
 use audio2rig_core::nets::testing::synthetic_take;
 use audio2rig_core::nets::{Bundle, Silent, TrainConfig, TrainInput, train};
 use tch::Device;
@@ -24,11 +25,16 @@ fn model() -> MutexGuard<'static, (Model, Vec<f32>)> {
     let model = MODEL.get_or_init(|| {
         let takes: Vec<_> = [(11, 0.0), (12, 1.0), (13, 0.0), (14, 1.0)]
             .iter()
-            .map(|&(seed, sad)| synthetic_take(seed, 6.0, 24.0, START, sad).unwrap())
+            .map(|&(seed, sad)| synthetic_take(seed, 12.0, 24.0, START, sad).unwrap())
             .collect();
         let character = Character::new("synthetic_sam", 24.0);
         let mut config = TrainConfig::tiny();
         config.threads = 1;
+        // Enough training and held-out takes that the brow is learnt and the lid's chance
+        // correlation on the held-out takes stays under the fallback threshold (with 6 s takes,
+        // 6 epochs and 2 members both were down to the seed: 2 of 6 seeds passed; now 5 of 6).
+        config.audio.schedule = Schedule::short(20);
+        config.audio.members = 4;
         let bundle: Bundle = train(
             &TrainInput {
                 character: &character,
@@ -254,7 +260,14 @@ fn a_channel_the_audio_does_not_carry_holds_the_emotion_pose_with_few_keys() {
     {
         let guard = model();
         let upper = guard.0.header.parts.iter().find(|p| p.name == "upper");
-        assert_eq!(upper.unwrap().fallback, ["eye_ctrl.lid"]);
+        let upper = upper.unwrap();
+        assert_eq!(
+            upper.fallback,
+            ["eye_ctrl.lid"],
+            "held-out correlations of {:?}: {:?}",
+            upper.channels,
+            upper.metrics.channel_corr
+        );
     }
     let lid = |settings: Settings| {
         let out = infer_keyed(settings, Keying::Auto);

@@ -13,6 +13,7 @@ use crate::dataset::{Take, channel_means};
 use crate::metrics;
 use crate::nets::config::{Augment, EncoderConfig, Schedule};
 use crate::nets::data::{self, INFER_CHUNK, INFER_OVERLAP, Rng, TakeTensors};
+use crate::nets::dropout::{self, Dropout};
 use crate::nets::encoder::Encoder;
 use crate::nets::features::{self, FeatureNorm};
 use crate::nets::train::{FitPlan, Net, Silent, augment, channel_weights, fit};
@@ -154,10 +155,11 @@ impl GruBaseline {
         let weights = channel_weights(&std, 1.0, device);
         let gain_band = Tensor::from_slice(&norm.gain_per_band()).to_device(device);
         let mut rng = Rng(config.seed ^ 0x6A0B_A5E1);
+        let drops = dropout::generator(config.seed ^ 0x6A0B_D409);
         let mut step = |rng: &mut Rng| {
             let b = data::sample_batch(&refs, rng, config.batch, len, config.rate);
             let x = augment(&b.features, &config.augment, &gain_band, rng);
-            let y = encoder.forward(&x, None, true).apply(&head);
+            let y = encoder.forward(&x, None, &Dropout::On(&drops)).apply(&head);
             let mut loss = ((&y - &b.values).square() * &weights).mean(Kind::Float);
             if config.velocity_weight > 0.0 {
                 let l = len as i64;
@@ -209,7 +211,9 @@ impl GruBaseline {
             .view([(n * self.norm.rate) as i64, self.norm.bands as i64])
             .to_device(self.device);
         let y = data::chunked(&x, n, self.norm.rate, INFER_CHUNK, INFER_OVERLAP, &|x| {
-            self.encoder.forward(x, None, false).apply(&self.head)
+            self.encoder
+                .forward(x, None, &Dropout::Off)
+                .apply(&self.head)
         });
         Ok(crate::infer::value_units(
             data::columns(&y),

@@ -6,6 +6,7 @@ use tch::{Tensor, nn};
 use super::config::{AudioNetConfig, AudioOutput};
 use super::cvae::Cvae;
 use super::data::{self, INFER_CHUNK, INFER_OVERLAP};
+use super::dropout::Dropout;
 use super::encoder::Encoder;
 
 /// One AudioNet's output for a batch of frames.
@@ -83,13 +84,13 @@ impl AudioNet {
     }
 
     /// `[batch, frames * rate, bands]` -> `[batch, frames, ..]`.
-    pub fn forward(&self, x: &Tensor, train: bool) -> AudioOut {
+    pub fn forward(&self, x: &Tensor, drop: &Dropout) -> AudioOut {
         let h = self
             .encoder
-            .forward(x, None, train)
+            .forward(x, None, drop)
             .apply(&self.hidden)
-            .relu()
-            .dropout(self.dropout, train);
+            .relu();
+        let h = drop.apply(&h, self.dropout);
         AudioOut {
             latent: h.apply(&self.out),
             residual: self.residual.as_ref().map(|r| h.apply(r)),
@@ -102,7 +103,7 @@ impl AudioNet {
     pub fn forward_take(&self, features: &Tensor, frames: usize, rate: usize) -> AudioOut {
         let latent_dim = self.out.ws.size()[0];
         let y = data::chunked(features, frames, rate, INFER_CHUNK, INFER_OVERLAP, &|x| {
-            let o = self.forward(x, false);
+            let o = self.forward(x, &Dropout::Off);
             match o.residual {
                 Some(r) => Tensor::cat(&[o.latent, r], -1),
                 None => o.latent,

@@ -75,6 +75,27 @@ pub struct TakeTensors {
     pub latent: Option<Tensor>,
 }
 
+impl TakeTensors {
+    /// Another handle on the same tensors (for a training thread of its own).
+    pub fn shallow_clone(&self) -> Self {
+        let opt = |t: &Option<Tensor>| t.as_ref().map(Tensor::shallow_clone);
+        TakeTensors {
+            name: self.name.clone(),
+            start_frame: self.start_frame,
+            frames: self.frames,
+            features: opt(&self.features),
+            values: self.values.shallow_clone(),
+            raw: self.raw.clone(),
+            key_frames: self.key_frames.clone(),
+            cond: self.cond.shallow_clone(),
+            key_soft: self.key_soft.shallow_clone(),
+            key_mask: self.key_mask.shallow_clone(),
+            slopes: self.slopes.shallow_clone(),
+            latent: opt(&self.latent),
+        }
+    }
+}
+
 /// Builds the part's tensors for a take. A channel the take lacks reads as its training mean
 /// (normalised 0) with no keys.
 #[allow(clippy::too_many_arguments)]

@@ -5,6 +5,7 @@
 use tch::{Tensor, nn, nn::RNN};
 
 use super::config::EncoderConfig;
+use super::dropout::Dropout;
 
 #[derive(Debug)]
 pub struct Encoder {
@@ -73,15 +74,15 @@ impl Encoder {
 
     /// `x [batch, frames * rate, bands]` (normalised), `extra [batch, frames, extra]` ->
     /// `[batch, frames, out_dim]`.
-    pub fn forward(&self, x: &Tensor, extra: Option<&Tensor>, train: bool) -> Tensor {
+    pub fn forward(&self, x: &Tensor, extra: Option<&Tensor>, drop: &Dropout) -> Tensor {
         let mut h = x.transpose(1, 2).apply(&self.first).relu();
         for s in &self.stages {
             h = h.apply(s).relu();
         }
         for f in &self.frame {
-            h = &h + h.dropout(self.dropout, train).apply(f).relu();
+            h = &h + drop.apply(&h, self.dropout).apply(f).relu();
         }
-        let h = h.transpose(1, 2).dropout(self.dropout, train);
+        let h = drop.apply(&h.transpose(1, 2), self.dropout);
         let h = match extra {
             Some(e) => Tensor::cat(&[h, e.shallow_clone()], 2),
             None => h,

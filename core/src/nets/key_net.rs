@@ -4,6 +4,7 @@
 use tch::{Tensor, nn};
 
 use super::config::KeyNetConfig;
+use super::dropout::Dropout;
 use super::encoder::Encoder;
 
 /// KeyNet: audio (and, with `curve_input`, the part's curve) -> per frame and channel a key
@@ -54,7 +55,7 @@ impl KeyNet {
     /// Audio `[batch, frames * rate, bands]` and the part's normalised curve `[batch, frames,
     /// channels]` (read only with `curve_input`) -> `[batch, frames, channels, 3]`: logit, in
     /// slope, out slope.
-    pub fn forward(&self, x: &Tensor, curve: &Tensor, train: bool) -> Tensor {
+    pub fn forward(&self, x: &Tensor, curve: &Tensor, drop: &Dropout) -> Tensor {
         let extra = self.curve.as_ref().map(|conv| {
             curve_features(curve)
                 .transpose(1, 2)
@@ -62,11 +63,9 @@ impl KeyNet {
                 .relu()
                 .transpose(1, 2)
         });
-        let h = self.encoder.forward(x, extra.as_ref(), train);
-        let y = h
-            .apply(&self.hidden)
-            .relu()
-            .dropout(self.dropout, train)
+        let h = self.encoder.forward(x, extra.as_ref(), drop);
+        let y = drop
+            .apply(&h.apply(&self.hidden).relu(), self.dropout)
             .apply(&self.out);
         let s = y.size();
         y.view([s[0], s[1], self.channels, 3])
@@ -119,7 +118,7 @@ mod tests {
             let vs = nn::VarStore::new(Device::Cpu);
             let net = KeyNet::new(&vs.root(), 80, 5, &cfg);
             let diff = f64::try_from(
-                (net.forward(&x, &a, false) - net.forward(&x, &b, false))
+                (net.forward(&x, &a, &Dropout::Off) - net.forward(&x, &b, &Dropout::Off))
                     .abs()
                     .max(),
             )

@@ -12,6 +12,7 @@ pub mod bundle;
 pub mod config;
 pub mod cvae;
 pub mod data;
+pub mod dropout;
 pub mod encoder;
 pub mod features;
 pub mod key_net;

@@ -26,7 +26,7 @@ pub(crate) fn augment(x: &Tensor, aug: &Augment, gain_band: &Tensor, rng: &mut R
         x = x + Tensor::from_slice(&g).to_device(dev).view([b as i64, 1, 1]) * gain_band;
     }
     if aug.noise > 0.0 {
-        x = &x + x.randn_like() * aug.noise;
+        x = &x + rng.normal(&x) * aug.noise;
     }
     if (aug.time_masks > 0 && aug.time_mask > 0) || (aug.freq_masks > 0 && aug.freq_mask > 0) {
         let mut tm = vec![1f32; b * t];
@@ -61,7 +61,7 @@ pub(super) fn degrade_curve(v: &Tensor, aug: &CurveAugment, rng: &mut Rng) -> Te
     let size = v.size();
     let (b, n, c) = (size[0], size[1], size[2]);
     let mut x = if aug.noise > 0.0 {
-        v + v.randn_like() * aug.noise
+        v + rng.normal(v) * aug.noise
     } else {
         v.shallow_clone()
     };

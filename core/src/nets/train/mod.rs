@@ -8,6 +8,7 @@
 #![allow(clippy::assign_op_pattern)]
 
 mod augment;
+mod concurrent;
 mod fit;
 mod losses;
 mod part;
@@ -309,26 +310,21 @@ pub fn train(input: &TrainInput, progress: &mut dyn Progress) -> Result<Bundle> 
 
 fn seed_everything(config: &TrainConfig) {
     tch::manual_seed(config.seed as i64);
-    let threads = if config.threads > 0 {
+    tch::set_num_threads(threads(config) as i32);
+}
+
+/// The config's `threads`, or every core.
+fn threads(config: &TrainConfig) -> usize {
+    if config.threads > 0 {
         config.threads
     } else {
         std::thread::available_parallelism().map_or(1, |n| n.get())
-    };
-    tch::set_num_threads(threads as i32);
+    }
 }
 
-/// Each network (and each ensemble member) draws its training's dropout and noise from its own
-/// seed, so that changing one network's design leaves the others' training as it was.
-fn seed_network(config: &TrainConfig, part: &str, net: Net, member: u64) {
-    let salt = match net {
-        Net::Cvae => 0x0C0A_E000,
-        Net::AudioNet => 0x0A0D_1000,
-        Net::KeyNet => 0x0CEF_5000,
-        Net::Baseline => 0x0BA5_E000,
-    };
-    seed_draws(config, part, salt ^ member << 40);
-}
-
+/// libtorch's generator, seeded for one stage of a part's training (the C-VAE, the probe), so
+/// that changing one stage leaves the others' draws as they were. The networks that train on
+/// threads draw from their own generators instead ([`crate::nets::dropout`]).
 fn seed_draws(config: &TrainConfig, part: &str, salt: u64) {
     tch::manual_seed((config.seed ^ hash_name(part) ^ salt) as i64 & i64::MAX);
 }

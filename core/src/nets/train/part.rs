@@ -10,24 +10,28 @@
 
 use std::collections::BTreeMap;
 
-use tch::{Kind, Tensor};
+use tch::{Device, Kind, Tensor, nn};
 
 use super::augment::{augment, band_gain, degrade_curve};
 use super::fit::{FitPlan, fit};
 use super::losses::{channel_weights, correlation_loss, normalised_skill};
 use super::probe::emotion_probe;
 use super::validate::{HeldOut, held_out_metrics};
-use super::{Net, PartContext, Progress, hash_name, seed_draws, seed_network};
+use super::{Net, PartContext, Progress, concurrent, hash_name, seed_draws};
 use crate::Result;
 use crate::dataset::Take;
 use crate::infer::{PartDense, dense_from_outputs};
 use crate::metrics;
+use crate::nets::audio_net::AudioNet;
 use crate::nets::bundle::{
     Bundle, EmotionPoses, FitReport, KeySource, PartHeader, PartMetrics, PartNets, PartTraining,
     SlopeSource,
 };
-use crate::nets::config::{KeyLoss, KeyTraining, Schedule};
+use crate::nets::config::{KeyLoss, KeyTraining, Schedule, TrainConfig};
+use crate::nets::cvae::Cvae;
 use crate::nets::data::{self, Rng, TakeTensors};
+use crate::nets::dropout::{self, Dropout};
+use crate::nets::key_net::KeyNet;
 
 pub(super) fn train_part(
     ctx: &PartContext,
@@ -125,17 +129,43 @@ pub(super) fn train_part(
     let mut audio_reports = Vec::new();
     let mut keys_report = None;
     if !holdouts.is_empty() {
-        let train = MemberData::new(ctx, &tensors, &header.std);
+        let data = MemberData::new(ctx, &tensors, &header.std);
+        let keynet = trains_keynet(config.keys.train, ctx.takes);
+        let (audio_epochs, key_epochs) = (
+            epochs(&config.audio.schedule),
+            epochs(&config.keys.schedule),
+        );
+        // Each job gets its own copy of the networks it trains (and of the frozen C-VAE).
+        let mut jobs: Vec<concurrent::Job<Trained>> = Vec::new();
         for (k, &held) in holdouts.iter().enumerate() {
-            let epochs = epochs(&config.audio.schedule);
-            audio_reports.push(train.member(&nets, k, held, epochs, progress)?);
+            let (data, own) = (data.shallow_clone(), MemberNets::copy(ctx, &nets, k)?);
+            jobs.push(Box::new(move |p: &mut dyn Progress| {
+                let report = data.member(&own, k, held, audio_epochs, p)?;
+                Ok(Trained::Member(report, own.vs))
+            }));
+        }
+        if keynet {
+            let (data, mut rng) = (data.shallow_clone(), rng.clone());
+            let (vs, keys) = own_keynet(ctx, &nets)?;
+            jobs.push(Box::new(move |p: &mut dyn Progress| {
+                let report = data.keynet(&keys, &vs, key_epochs, &mut rng, p)?;
+                Ok(Trained::KeyNet(report, vs))
+            }));
+        }
+        for trained in concurrent::run(jobs, super::threads(config), progress)? {
+            match trained {
+                Trained::Member(report, vs) => {
+                    copy_into(&nets.audio_vs, &vs);
+                    audio_reports.push(report);
+                }
+                Trained::KeyNet(report, vs) => {
+                    copy_into(&nets.keys_vs, &vs);
+                    keys_report = Some(report);
+                }
+            }
         }
         header.has_audio_net = true;
-        if trains_keynet(config.keys.train, ctx.takes) {
-            let epochs = epochs(&config.keys.schedule);
-            keys_report = Some(train.keynet(&nets, epochs, &mut rng, progress)?);
-            header.has_key_net = true;
-        }
+        header.has_key_net = keynet;
         score_held_out(ctx, &nets, &mut header, &tensors, holdouts, progress);
     } else {
         progress.message(&format!(
@@ -217,7 +247,7 @@ fn train_cvae(
     let c_all = Tensor::cat(&tensors.iter().map(|t| &t.cond).collect::<Vec<_>>(), 0);
     let n = x_all.size()[0];
     let steps = ((n as f64 / cv.batch as f64 * cv.epoch_fraction).ceil() as usize).max(1);
-    seed_network(ctx.config, ctx.part, Net::Cvae, 0);
+    seed_draws(ctx.config, ctx.part, 0x0C0A_E000);
     let cvae = &nets.cvae;
     let mut step = |_: &mut Rng| {
         let idx = Tensor::randint(n, [cv.batch as i64], (Kind::Int64, ctx.device));
@@ -292,26 +322,112 @@ fn emotion_poses(
     }
 }
 
-/// What every AudioNet member and KeyNet train on: the takes with audio, in chunks.
+/// What a job trained: its report and the variables it trained.
+enum Trained {
+    Member(FitReport, nn::VarStore),
+    KeyNet(FitReport, nn::VarStore),
+}
+
+/// An AudioNet member on a variable store of its own (under the same names as in the part's
+/// ensemble, its weights copied from there), with a frozen copy of the part's C-VAE.
+struct MemberNets {
+    vs: nn::VarStore,
+    audio: AudioNet,
+    _cvae_vs: nn::VarStore,
+    cvae: Cvae,
+}
+
+impl MemberNets {
+    fn copy(ctx: &PartContext, nets: &PartNets, k: usize) -> Result<Self> {
+        let cfg = ctx.config;
+        let channels = nets.cvae.channels;
+        let mut vs = nn::VarStore::new(ctx.device);
+        let root = match nets.audio.members.len() {
+            1 => vs.root(),
+            _ => vs.root() / format!("m{k}"),
+        };
+        let audio = AudioNet::new(
+            &root,
+            ctx.bands as i64,
+            cfg.cvae.latent,
+            channels,
+            &cfg.audio,
+        );
+        vs.copy(&nets.audio_vs)?;
+        let mut cvae_vs = nn::VarStore::new(ctx.device);
+        let cvae = Cvae::new(&cvae_vs.root(), channels, nets.cvae.cond, &cfg.cvae);
+        cvae_vs.copy(&nets.cvae_vs)?;
+        cvae_vs.freeze();
+        Ok(MemberNets {
+            vs,
+            audio,
+            _cvae_vs: cvae_vs,
+            cvae,
+        })
+    }
+}
+
+/// KeyNet on a variable store of its own, its weights copied from the part's.
+fn own_keynet(ctx: &PartContext, nets: &PartNets) -> Result<(nn::VarStore, KeyNet)> {
+    let mut vs = nn::VarStore::new(ctx.device);
+    let channels = nets.cvae.channels;
+    let keys = KeyNet::new(&vs.root(), ctx.bands as i64, channels, &ctx.config.keys);
+    vs.copy(&nets.keys_vs)?;
+    Ok((vs, keys))
+}
+
+/// Copies `src`'s variables into the same names of `dst`.
+fn copy_into(dst: &nn::VarStore, src: &nn::VarStore) {
+    let targets = dst.variables();
+    tch::no_grad(|| {
+        for (name, value) in src.variables() {
+            if let Some(t) = targets.get(&name) {
+                t.shallow_clone().copy_(&value);
+            }
+        }
+    });
+}
+
+/// What every AudioNet member and KeyNet train on: the takes with audio, in chunks. Its tensors
+/// are shallow copies, one set per job's thread.
 struct MemberData<'a> {
-    ctx: &'a PartContext<'a>,
-    tensors: &'a [TakeTensors],
+    config: &'a TrainConfig,
+    part: &'a str,
+    rate: usize,
+    device: Device,
+    tensors: Vec<TakeTensors>,
     weights: Tensor,
     gain_band: Tensor,
 }
 
 impl<'a> MemberData<'a> {
-    fn new(ctx: &'a PartContext<'a>, tensors: &'a [TakeTensors], std: &[f64]) -> Self {
+    fn new(ctx: &'a PartContext<'a>, tensors: &[TakeTensors], std: &[f64]) -> Self {
         MemberData {
-            ctx,
-            tensors,
+            config: ctx.config,
+            part: ctx.part,
+            rate: ctx.rate,
+            device: ctx.device,
+            tensors: tensors.iter().map(TakeTensors::shallow_clone).collect(),
             weights: channel_weights(std, ctx.config.audio.channel_weight_power, ctx.device),
             gain_band: band_gain(ctx),
         }
     }
 
+    fn shallow_clone(&self) -> Self {
+        MemberData {
+            tensors: self
+                .tensors
+                .iter()
+                .map(TakeTensors::shallow_clone)
+                .collect(),
+            weights: self.weights.shallow_clone(),
+            gain_band: self.gain_band.shallow_clone(),
+            ..*self
+        }
+    }
+
     /// The takes with audio, but `held`.
-    fn takes_without(&self, held: Option<usize>) -> Vec<&'a TakeTensors> {
+    fn takes_without(&self, held: Option<usize>) -> Vec<&TakeTensors> {
         self.tensors
             .iter()
             .enumerate()
@@ -340,29 +456,25 @@ impl<'a> MemberData<'a> {
     /// values.
     fn member(
         &self,
-        nets: &PartNets,
+        nets: &MemberNets,
         k: usize,
         held: usize,
         epochs: usize,
         progress: &mut dyn Progress,
     ) -> Result<FitReport> {
-        let (ctx, ac) = (self.ctx, &self.ctx.config.audio);
+        let ac = &self.config.audio;
         let takes = self.takes_without(Some(held));
         let (len, steps) = Self::steps(&takes, ac.chunk, ac.batch, ac.epoch_fraction, ac.min_steps);
-        // Only member k learns in this run; each member draws from its own seed.
-        let prefix = format!("m{k}.");
-        let only_one = nets.audio.members.len() == 1;
-        for (name, var) in nets.audio_vs.variables() {
-            let _ = var.set_requires_grad(only_one || name.starts_with(&prefix));
-        }
-        seed_network(ctx.config, ctx.part, Net::AudioNet, k as u64);
-        let mut rng = Rng(ctx.config.seed ^ 0x0A0D_1000 ^ hash_name(ctx.part) ^ (k as u64) << 32);
-        let (audio, cvae) = (&nets.audio.members[k], &nets.cvae);
+        // Each member draws from its own seeds.
+        let salt = hash_name(self.part) ^ (k as u64) << 32;
+        let mut rng = Rng(self.config.seed ^ 0x0A0D_1000 ^ salt);
+        let drops = dropout::generator(self.config.seed ^ 0x0A0D_D409 ^ salt);
+        let (audio, cvae) = (&nets.audio, &nets.cvae);
         let mut step = |rng: &mut Rng| {
-            let b = data::sample_batch(&takes, rng, ac.batch, len, ctx.rate);
+            let b = data::sample_batch(&takes, rng, ac.batch, len, self.rate);
             let x = augment(&b.features, &ac.augment, &self.gain_band, rng);
-            let out = audio.forward(&x, true);
-            let mut loss = Tensor::zeros([], (Kind::Float, ctx.device));
+            let out = audio.forward(&x, &Dropout::On(&drops));
+            let mut loss = Tensor::zeros([], (Kind::Float, self.device));
             if ac.latent_weight > 0.0
                 && let Some(lat) = &b.latent
             {
@@ -386,44 +498,40 @@ impl<'a> MemberData<'a> {
             }
             loss
         };
-        let report = fit(
-            &nets.audio_vs,
+        fit(
+            &nets.vs,
             &FitPlan {
                 schedule: &ac.schedule,
                 epochs,
                 steps,
-                part: ctx.part,
+                part: self.part,
                 net: Net::AudioNet,
             },
             &mut rng,
             &mut step,
             progress,
-        );
-        for (_, var) in nets.audio_vs.variables() {
-            let _ = var.set_requires_grad(true);
-        }
-        report
+        )
     }
 
     /// KeyNet on every take with audio: the truth curve made to look decoded as its curve input.
     fn keynet(
         &self,
-        nets: &PartNets,
+        keynet: &KeyNet,
+        vs: &nn::VarStore,
         epochs: usize,
         rng: &mut Rng,
         progress: &mut dyn Progress,
     ) -> Result<FitReport> {
-        let (ctx, kc) = (self.ctx, &self.ctx.config.keys);
+        let kc = &self.config.keys;
         let takes = self.takes_without(None);
         let (len, steps) = Self::steps(&takes, kc.chunk, kc.batch, kc.epoch_fraction, 1);
-        let pos_weight = Tensor::from_slice(&[kc.pos_weight as f32]).to_device(ctx.device);
-        seed_network(ctx.config, ctx.part, Net::KeyNet, 0);
-        let keynet = &nets.keys;
+        let pos_weight = Tensor::from_slice(&[kc.pos_weight as f32]).to_device(self.device);
+        let drops = dropout::generator(self.config.seed ^ 0x0CEF_D409 ^ hash_name(self.part));
         let mut step = |rng: &mut Rng| {
-            let b = data::sample_batch(&takes, rng, kc.batch, len, ctx.rate);
+            let b = data::sample_batch(&takes, rng, kc.batch, len, self.rate);
             let x = augment(&b.features, &kc.augment, &self.gain_band, rng);
             let curve = degrade_curve(&b.values, &kc.curve_augment, rng);
-            let y = keynet.forward(&x, &curve, true);
+            let y = keynet.forward(&x, &curve, &Dropout::On(&drops));
             let logit = y.select(-1, 0);
             let key = match kc.loss {
                 KeyLoss::Bce => logit.binary_cross_entropy_with_logits(
@@ -456,12 +564,12 @@ impl<'a> MemberData<'a> {
             key + slope * kc.slope_weight
         };
         fit(
-            &nets.keys_vs,
+            vs,
             &FitPlan {
                 schedule: &kc.schedule,
                 epochs,
                 steps,
-                part: ctx.part,
+                part: self.part,
                 net: Net::KeyNet,
             },
             rng,
