@@ -97,12 +97,30 @@ pub fn run(
     progress: &mut dyn Progress,
     record: &mut dyn FnMut(&CvRun),
 ) -> Result<CvReport> {
-    let done = |fold: &str, candidate: &str, seed: Option<u64>| {
-        opts.done
-            .iter()
-            .find(|r| r.fold == fold && r.candidate == candidate && r.seed == seed)
-            .cloned()
+    let folds = held_out(opts)?;
+    let mut runs = Runs {
+        opts,
+        record,
+        runs: Vec::new(),
     };
+    let total = folds.len() * opts.seeds.len();
+    for (fi, &held) in folds.iter().enumerate() {
+        runs.fold(held, fi * opts.seeds.len(), total, progress)?;
+    }
+    let runs = runs.runs;
+    let summary = summarise(&runs);
+    Ok(CvReport {
+        takes: opts.takes.iter().map(|t| t.name.clone()).collect(),
+        folds: folds.iter().map(|&i| opts.takes[i].name.clone()).collect(),
+        seeds: opts.seeds.clone(),
+        config: opts.config.clone(),
+        runs,
+        summary,
+    })
+}
+
+/// The takes to hold out (indexes into `opts.takes`), once the options are known to allow a run.
+fn held_out(opts: &CvOptions) -> Result<Vec<usize>> {
     let with_audio: Vec<usize> = (0..opts.takes.len())
         .filter(|&i| !opts.takes[i].audio.is_empty())
         .collect();
@@ -135,13 +153,50 @@ pub fn run(
             "cross-validation needs at least one seed".into(),
         ));
     }
-    let mut runs = Vec::new();
-    let mut keep = |run: CvRun, runs: &mut Vec<CvRun>| {
-        record(&run);
-        runs.push(run);
-    };
-    let total = folds.len() * opts.seeds.len();
-    for (fi, &held) in folds.iter().enumerate() {
+    Ok(folds)
+}
+
+/// The runs made so far: those already done (`opts.done`) are taken as they are, new ones are
+/// recorded as they are scored.
+struct Runs<'a, 'o> {
+    opts: &'a CvOptions<'o>,
+    record: &'a mut dyn FnMut(&CvRun),
+    runs: Vec<CvRun>,
+}
+
+/// One held-out take and what trains for it.
+struct Fold<'a> {
+    test: &'a Take,
+    train: Vec<Take>,
+    /// The training takes with audio (the baselines').
+    audio_train: Vec<Take>,
+    judge: Judge<'a>,
+}
+
+impl Runs<'_, '_> {
+    fn done(&self, fold: &str, candidate: &str, seed: Option<u64>) -> Option<CvRun> {
+        self.opts
+            .done
+            .iter()
+            .find(|r| r.fold == fold && r.candidate == candidate && r.seed == seed)
+            .cloned()
+    }
+
+    fn keep(&mut self, run: CvRun) {
+        (self.record)(&run);
+        self.runs.push(run);
+    }
+
+    /// Every run holding out take `held`: ridge, then per seed the GRU and the networks (`first`:
+    /// the index of its first seed's run among all `total`).
+    fn fold(
+        &mut self,
+        held: usize,
+        first: usize,
+        total: usize,
+        progress: &mut dyn Progress,
+    ) -> Result<()> {
+        let opts = self.opts;
         let test = &opts.takes[held];
         let train: Vec<Take> = opts
             .takes
@@ -157,86 +212,93 @@ pub fn run(
             .filter(|t| !t.audio.is_empty())
             .cloned()
             .collect();
-        if let Some(r) = done(&test.name, RIDGE, None) {
-            runs.push(r);
+        let fold = Fold {
+            test,
+            train,
+            audio_train,
+            judge,
+        };
+        if let Some(r) = self.done(&test.name, RIDGE, None) {
+            self.runs.push(r);
         } else {
-            let (rest, validation) = audio_train.split_at(audio_train.len() - 1);
-            let (candidates, _) = baselines(rest, &validation[0], &judge, &BaselineSet::default())?;
+            let (rest, validation) = fold.audio_train.split_at(fold.audio_train.len() - 1);
+            let (candidates, _) =
+                baselines(rest, &validation[0], &fold.judge, &BaselineSet::default())?;
             if let Some(ridge) = candidates.iter().find(|c| c.name == RIDGE) {
-                keep(score_run(&judge, ridge, &test.name, None, None), &mut runs);
+                self.keep(score_run(&fold.judge, ridge, &test.name, None, None));
             }
         }
         for (si, &seed) in opts.seeds.iter().enumerate() {
             let at = format!(
                 "run {}/{total}: {} held out, seed {seed}",
-                fi * opts.seeds.len() + si + 1,
+                first + si + 1,
                 test.name
             );
-            if let Some(r) = done(&test.name, GRU, Some(seed)) {
-                runs.push(r);
-            } else if let Some(gru) = &opts.gru {
-                progress.message(&format!("{at}: the GRU baseline"));
-                let config = GruConfig {
-                    seed,
-                    ..gru.clone()
-                };
-                let started = std::time::Instant::now();
-                let c = gru_candidate(&audio_train, &judge, &config, opts.device)?;
-                let secs = started.elapsed().as_secs_f64();
-                keep(
-                    score_run(&judge, &c, &test.name, Some(seed), Some(secs)),
-                    &mut runs,
-                );
-            }
-            let made = [MODEL, MODEL_DENSE].map(|c| done(&test.name, c, Some(seed)));
-            if let [Some(a), Some(b)] = made {
-                runs.extend([a, b]);
-            } else if opts.model {
-                progress.message(&format!("{at}: the networks"));
-                let started = std::time::Instant::now();
-                let config = TrainConfig {
-                    seed,
-                    ..opts.config.clone()
-                };
-                let bundle = nets::train(
-                    &TrainInput {
-                        character: opts.character,
-                        takes: &train,
-                        publish_sha256: Vec::new(),
-                        validation: None,
-                        config,
-                        parent: None,
-                        device: opts.device,
-                    },
-                    progress,
-                )?;
-                let secs = started.elapsed().as_secs_f64();
-                let model = Model::new(&bundle, opts.device)?;
-                for (name, keying) in [(MODEL, Keying::Auto), (MODEL_DENSE, Keying::EveryFrame)] {
-                    let c = model_candidate(&model, test, name, keying)?;
-                    keep(
-                        score_run(&judge, &c, &test.name, Some(seed), Some(secs)),
-                        &mut runs,
-                    );
-                }
-            }
-            let line: Vec<String> = runs
-                .iter()
-                .filter(|r| r.fold == test.name && r.seed.is_none_or(|s| s == seed))
-                .map(|r| format!("{} {:.3}", r.candidate, r.scores.skill))
-                .collect();
-            progress.message(&format!("{at}: skill {}", line.join(", ")));
+            self.seed(&fold, seed, &at, progress)?;
         }
+        Ok(())
     }
-    let summary = summarise(&runs);
-    Ok(CvReport {
-        takes: opts.takes.iter().map(|t| t.name.clone()).collect(),
-        folds: folds.iter().map(|&i| opts.takes[i].name.clone()).collect(),
-        seeds: opts.seeds.clone(),
-        config: opts.config.clone(),
-        runs,
-        summary,
-    })
+
+    /// The GRU's and the networks' runs of one fold with one seed.
+    fn seed(
+        &mut self,
+        fold: &Fold,
+        seed: u64,
+        at: &str,
+        progress: &mut dyn Progress,
+    ) -> Result<()> {
+        let (opts, test, judge) = (self.opts, fold.test, &fold.judge);
+        if let Some(r) = self.done(&test.name, GRU, Some(seed)) {
+            self.runs.push(r);
+        } else if let Some(gru) = &opts.gru {
+            progress.message(&format!("{at}: the GRU baseline"));
+            let config = GruConfig {
+                seed,
+                ..gru.clone()
+            };
+            let started = std::time::Instant::now();
+            let c = gru_candidate(&fold.audio_train, judge, &config, opts.device)?;
+            let secs = started.elapsed().as_secs_f64();
+            self.keep(score_run(judge, &c, &test.name, Some(seed), Some(secs)));
+        }
+        let made = [MODEL, MODEL_DENSE].map(|c| self.done(&test.name, c, Some(seed)));
+        if let [Some(a), Some(b)] = made {
+            self.runs.extend([a, b]);
+        } else if opts.model {
+            progress.message(&format!("{at}: the networks"));
+            let started = std::time::Instant::now();
+            let config = TrainConfig {
+                seed,
+                ..opts.config.clone()
+            };
+            let bundle = nets::train(
+                &TrainInput {
+                    character: opts.character,
+                    takes: &fold.train,
+                    publish_sha256: Vec::new(),
+                    validation: None,
+                    config,
+                    parent: None,
+                    device: opts.device,
+                },
+                progress,
+            )?;
+            let secs = started.elapsed().as_secs_f64();
+            let model = Model::new(&bundle, opts.device)?;
+            for (name, keying) in [(MODEL, Keying::Auto), (MODEL_DENSE, Keying::EveryFrame)] {
+                let c = model_candidate(&model, test, name, keying)?;
+                self.keep(score_run(judge, &c, &test.name, Some(seed), Some(secs)));
+            }
+        }
+        let line: Vec<String> = self
+            .runs
+            .iter()
+            .filter(|r| r.fold == test.name && r.seed.is_none_or(|s| s == seed))
+            .map(|r| format!("{} {:.3}", r.candidate, r.scores.skill))
+            .collect();
+        progress.message(&format!("{at}: skill {}", line.join(", ")));
+        Ok(())
+    }
 }
 
 /// The held-out take keyed from its audio as `audio2rig infer` keys a WAV (its defaults, the

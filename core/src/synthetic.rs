@@ -92,104 +92,27 @@ struct Syllable {
     loudness: f64,
 }
 
+impl Syllable {
+    /// The syllable's loudness at `time`: raised-cosine attack and release, 30 ms each.
+    fn envelope(&self, time: f64) -> f64 {
+        if time < self.start || time >= self.end {
+            return 0.0;
+        }
+        let edge = 0.03f64.min((self.end - self.start) / 2.0);
+        let a = ((time - self.start) / edge).min(1.0);
+        let r = ((self.end - time) / edge).min(1.0);
+        self.loudness * (0.5 - 0.5 * (std::f64::consts::PI * a.min(r)).cos())
+    }
+}
+
 /// Makes a shot of `seconds` of synthetic "speech" with its animation at `fps`. `sadness` in 0..1
 /// lowers the brows and shrinks the mouth, so that emotion conditioning has something to learn.
 pub fn shot(seed: u64, seconds: f64, fps: f64, start_frame: i64, sadness: f64) -> Shot {
     let mut rng = Rng(seed);
-    let mut syllables = Vec::new();
-    let mut t = rng.range(0.1, 0.4);
-    while t < seconds - 0.3 {
-        let len = rng.range(0.12, 0.35);
-        syllables.push(Syllable {
-            start: t,
-            end: (t + len).min(seconds),
-            pitch: rng.range(110.0, 220.0),
-            brightness: rng.range(0.0, 1.0),
-            loudness: rng.range(0.4, 1.0),
-        });
-        // Pauses between syllables, now and then a longer one between "words".
-        t += len
-            + if rng.range(0.0, 1.0) < 0.25 {
-                rng.range(0.3, 0.7)
-            } else {
-                rng.range(0.03, 0.12)
-            };
-    }
-
-    let envelope = |s: &Syllable, time: f64| {
-        if time < s.start || time >= s.end {
-            return 0.0;
-        }
-        // Raised-cosine attack and release, 30 ms each.
-        let edge = 0.03f64.min((s.end - s.start) / 2.0);
-        let a = ((time - s.start) / edge).min(1.0);
-        let r = ((s.end - time) / edge).min(1.0);
-        s.loudness * (0.5 - 0.5 * (std::f64::consts::PI * a.min(r)).cos())
-    };
-
-    let n_samples = (seconds * SAMPLE_RATE as f64) as usize;
-    let mut audio = vec![0f32; n_samples];
-    for s in &syllables {
-        let from = (s.start * SAMPLE_RATE as f64) as usize;
-        let to = ((s.end * SAMPLE_RATE as f64) as usize).min(n_samples);
-        for (i, sample) in audio.iter_mut().enumerate().take(to).skip(from) {
-            let time = i as f64 / SAMPLE_RATE as f64;
-            let env = envelope(s, time);
-            // Harmonics of the pitch; bright syllables weight the upper ones (around 2-3 kHz).
-            let mut v = 0.0;
-            for h in 1..=16 {
-                let f = s.pitch * h as f64;
-                let low = (-((f - 600.0) / 400.0).powi(2)).exp();
-                let high = (-((f - 2400.0) / 600.0).powi(2)).exp();
-                v += ((1.0 - s.brightness) * low + s.brightness * high) * (TAU * f * time).sin();
-            }
-            *sample = (0.25 * env * v) as f32;
-        }
-    }
-    // A little noise floor so silence is not digital zero.
-    for sample in &mut audio {
-        *sample += (rng.range(-1.0, 1.0) * 1e-3) as f32;
-    }
-
-    // The animation lags the sound slightly and is smoothed like an animator's curve.
+    let syllables = syllables(&mut rng, seconds);
+    let audio = audio(&syllables, seconds, &mut rng);
     let n_frames = (seconds * fps).floor() as usize;
-    let frame_time = |i: usize| (i as f64 + 0.5) / fps;
-    let at = |time: f64, f: &dyn Fn(&Syllable, f64) -> f64| -> f64 {
-        syllables.iter().map(|s| f(s, time)).fold(0.0, f64::max)
-    };
-    let open = |time: f64| at(time - 0.02, &|s, t| envelope(s, t));
-    let wide = |time: f64| at(time - 0.02, &|s, t| envelope(s, t) * s.brightness);
-    let tongue = |time: f64| {
-        at(time, &|s, t| {
-            envelope(s, t) * (1.0 - s.brightness) * (s.pitch - 110.0) / 110.0
-        })
-    };
-    // Emphasis: the syllables pitched above 160 Hz, by how high and loud, a little later than
-    // the sound; the brow follows it slowly (more smoothing below).
-    let emphasis = |time: f64| {
-        at(time - 0.06, &|s, t| {
-            envelope(s, t) * ((s.pitch - 160.0) / 60.0).clamp(0.0, 1.0)
-        })
-    };
-    let mouth_scale = 1.0 - 0.4 * sadness;
-    let raw: [Vec<f64>; 6] = [
-        (0..n_frames)
-            .map(|i| 0.8 * mouth_scale * open(frame_time(i)))
-            .collect(),
-        (0..n_frames)
-            .map(|i| 0.6 * mouth_scale * wide(frame_time(i)))
-            .collect(),
-        (0..n_frames).map(|i| 0.5 * tongue(frame_time(i))).collect(),
-        (0..n_frames)
-            .map(|i| 0.3 + 0.3 * emphasis(frame_time(i)) - 0.25 * sadness)
-            .collect(),
-        (0..n_frames)
-            .map(|i| {
-                0.5 + 0.12 * (TAU * frame_time(i) / 2.3 + 1.7 * seed as f64).sin() - 0.2 * sadness
-            })
-            .collect(),
-        vec![0.0; n_frames],
-    ];
+    let raw = controls(&syllables, n_frames, fps, seed, sadness);
     let channels = CHANNELS
         .iter()
         .zip(raw)
@@ -217,6 +140,106 @@ pub fn shot(seed: u64, seconds: f64, fps: f64, start_frame: i64, sadness: f64) -
         emotion,
         channels,
     }
+}
+
+/// The syllables of `seconds` of "speech", with short pauses and now and then a longer one.
+fn syllables(rng: &mut Rng, seconds: f64) -> Vec<Syllable> {
+    let mut syllables = Vec::new();
+    let mut t = rng.range(0.1, 0.4);
+    while t < seconds - 0.3 {
+        let len = rng.range(0.12, 0.35);
+        syllables.push(Syllable {
+            start: t,
+            end: (t + len).min(seconds),
+            pitch: rng.range(110.0, 220.0),
+            brightness: rng.range(0.0, 1.0),
+            loudness: rng.range(0.4, 1.0),
+        });
+        // Pauses between syllables, now and then a longer one between "words".
+        t += len
+            + if rng.range(0.0, 1.0) < 0.25 {
+                rng.range(0.3, 0.7)
+            } else {
+                rng.range(0.03, 0.12)
+            };
+    }
+    syllables
+}
+
+/// The syllables' sound at [`SAMPLE_RATE`], over a little noise.
+fn audio(syllables: &[Syllable], seconds: f64, rng: &mut Rng) -> Vec<f32> {
+    let n_samples = (seconds * SAMPLE_RATE as f64) as usize;
+    let mut audio = vec![0f32; n_samples];
+    for s in syllables {
+        let from = (s.start * SAMPLE_RATE as f64) as usize;
+        let to = ((s.end * SAMPLE_RATE as f64) as usize).min(n_samples);
+        for (i, sample) in audio.iter_mut().enumerate().take(to).skip(from) {
+            let time = i as f64 / SAMPLE_RATE as f64;
+            let env = s.envelope(time);
+            // Harmonics of the pitch; bright syllables weight the upper ones (around 2-3 kHz).
+            let mut v = 0.0;
+            for h in 1..=16 {
+                let f = s.pitch * h as f64;
+                let low = (-((f - 600.0) / 400.0).powi(2)).exp();
+                let high = (-((f - 2400.0) / 600.0).powi(2)).exp();
+                v += ((1.0 - s.brightness) * low + s.brightness * high) * (TAU * f * time).sin();
+            }
+            *sample = (0.25 * env * v) as f32;
+        }
+    }
+    // A little noise floor so silence is not digital zero.
+    for sample in &mut audio {
+        *sample += (rng.range(-1.0, 1.0) * 1e-3) as f32;
+    }
+    audio
+}
+
+/// Each channel's value at every frame (in [`CHANNELS`] order), before the animator's smoothing.
+fn controls(
+    syllables: &[Syllable],
+    n_frames: usize,
+    fps: f64,
+    seed: u64,
+    sadness: f64,
+) -> [Vec<f64>; 6] {
+    // The animation lags the sound slightly and is smoothed like an animator's curve.
+    let frame_time = |i: usize| (i as f64 + 0.5) / fps;
+    let at = |time: f64, f: &dyn Fn(&Syllable, f64) -> f64| -> f64 {
+        syllables.iter().map(|s| f(s, time)).fold(0.0, f64::max)
+    };
+    let open = |time: f64| at(time - 0.02, &|s, t| s.envelope(t));
+    let wide = |time: f64| at(time - 0.02, &|s, t| s.envelope(t) * s.brightness);
+    let tongue = |time: f64| {
+        at(time, &|s, t| {
+            s.envelope(t) * (1.0 - s.brightness) * (s.pitch - 110.0) / 110.0
+        })
+    };
+    // Emphasis: the syllables pitched above 160 Hz, by how high and loud, a little later than
+    // the sound; the brow follows it slowly (more smoothing below).
+    let emphasis = |time: f64| {
+        at(time - 0.06, &|s, t| {
+            s.envelope(t) * ((s.pitch - 160.0) / 60.0).clamp(0.0, 1.0)
+        })
+    };
+    let mouth_scale = 1.0 - 0.4 * sadness;
+    [
+        (0..n_frames)
+            .map(|i| 0.8 * mouth_scale * open(frame_time(i)))
+            .collect(),
+        (0..n_frames)
+            .map(|i| 0.6 * mouth_scale * wide(frame_time(i)))
+            .collect(),
+        (0..n_frames).map(|i| 0.5 * tongue(frame_time(i))).collect(),
+        (0..n_frames)
+            .map(|i| 0.3 + 0.3 * emphasis(frame_time(i)) - 0.25 * sadness)
+            .collect(),
+        (0..n_frames)
+            .map(|i| {
+                0.5 + 0.12 * (TAU * frame_time(i) / 2.3 + 1.7 * seed as f64).sin() - 0.2 * sadness
+            })
+            .collect(),
+        vec![0.0; n_frames],
+    ]
 }
 
 #[cfg(test)]

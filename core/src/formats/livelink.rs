@@ -139,75 +139,22 @@ pub fn from_str(text: &str, name: impl AsRef<Path>, fps: f64) -> Result<LiveLink
     let (_, header) = lines
         .next()
         .ok_or_else(|| fail("empty file: no Live Link header".into()))?;
-    let columns: Vec<&str> = header.split(',').map(str::trim).collect();
-    let looks_right = columns
-        .first()
-        .is_some_and(|c| c.eq_ignore_ascii_case("timecode"))
-        && columns
-            .get(1)
-            .is_some_and(|c| c.eq_ignore_ascii_case("blendshapecount"));
-    if !looks_right {
-        return Err(fail(format!(
-            "not a Live Link Face CSV: the header starts {:?}, expected Timecode,BlendshapeCount,...",
-            columns.iter().take(2).collect::<Vec<_>>()
-        )));
-    }
-    let names: Vec<String> = columns[2..].iter().map(|s| s.to_string()).collect();
-    if names.is_empty() {
-        return Err(fail("the header names no blendshape columns".into()));
-    }
-    if names.iter().any(|n| n.is_empty()) {
-        return Err(fail("the header has an empty column name".into()));
-    }
-    super::check_unique_names(names.iter().map(String::as_str)).map_err(fail)?;
+    let names = parse_header(header).map_err(fail)?;
 
+    let mut rows = Rows {
+        file: name,
+        names: &names,
+        fps,
+        count_warned: false,
+    };
     let mut frames = Vec::new();
     let mut timecodes = Vec::new();
     let mut line_nos = Vec::new();
-    let mut count_warned = false;
     for (index, line) in lines {
         let line_no = index + 1;
-        let fields: Vec<&str> = line.split(',').map(str::trim).collect();
-        if fields.len() != columns.len() {
-            return Err(fail(format!(
-                "line {line_no}: {} fields, the header has {}",
-                fields.len(),
-                columns.len()
-            )));
-        }
-        let tc = Timecode::parse(fields[0]).map_err(|e| fail(format!("line {line_no}: {e}")))?;
-        if f64::from(tc.frames) >= fps.round() {
-            return Err(fail(format!(
-                "line {line_no}: timecode {} has frame {} at {fps} fps",
-                fields[0], tc.frames
-            )));
-        }
-        match fields[1].parse::<usize>() {
-            Ok(n) if n == names.len() => {}
-            Ok(n) if !count_warned => {
-                count_warned = true;
-                tracing::warn!(file = %name.display(), line = line_no, count = n, columns = names.len(),
-                    "BlendshapeCount differs from the number of value columns; reading the columns");
-            }
-            Ok(_) => {}
-            Err(_) => {
-                return Err(fail(format!(
-                    "line {line_no}: BlendshapeCount {:?} is not a number",
-                    fields[1]
-                )));
-            }
-        }
-        let mut values = Vec::with_capacity(names.len());
-        for (col, field) in fields[2..].iter().enumerate() {
-            let v: f64 = field.parse().map_err(|_| {
-                fail(format!(
-                    "line {line_no}: {} is {field:?}, not a number",
-                    names[col]
-                ))
-            })?;
-            super::check_finite(v, || format!("line {line_no}: {}", names[col])).map_err(fail)?;
-            values.push(v);
-        }
+        let (tc, values) = rows
+            .row(line, line_no)
+            .map_err(|e| fail(format!("line {line_no}: {e}")))?;
         frames.push(values);
         timecodes.push(tc);
         line_nos.push(line_no);
@@ -216,29 +163,7 @@ pub fn from_str(text: &str, name: impl AsRef<Path>, fps: f64) -> Result<LiveLink
         return Err(fail("no frames: the file has a header only".into()));
     }
 
-    let mut dropped = Vec::new();
-    let day = 86_400.0 * fps.round();
-    for (row, pair) in timecodes.windows(2).enumerate() {
-        let mut step = pair[1].frame_number(fps) - pair[0].frame_number(fps);
-        if step < -day / 2.0 {
-            // Recorded across midnight.
-            step += day;
-        }
-        let line_no = line_nos[row + 1];
-        if step < 0.5 {
-            return Err(fail(format!(
-                "line {line_no}: timecodes not consecutive: the timecode goes back or repeats ({:.3} frames)",
-                step
-            )));
-        }
-        let missing = (step.round() as usize).saturating_sub(1);
-        if missing > 0 {
-            dropped.push(Dropped {
-                after_row: row,
-                missing,
-            });
-        }
-    }
+    let dropped = find_dropped(&timecodes, &line_nos, fps).map_err(fail)?;
     if !dropped.is_empty() {
         let total: usize = dropped.iter().map(|d| d.missing).sum();
         tracing::warn!(file = %name.display(), frames = total, gaps = dropped.len(), "Live Link capture dropped frames");
@@ -250,4 +175,118 @@ pub fn from_str(text: &str, name: impl AsRef<Path>, fps: f64) -> Result<LiveLink
         timecodes,
         dropped,
     })
+}
+
+/// The header `Timecode,BlendshapeCount,<name>,...`: the blendshape names.
+fn parse_header(header: &str) -> std::result::Result<Vec<String>, String> {
+    let columns: Vec<&str> = header.split(',').map(str::trim).collect();
+    let looks_right = columns
+        .first()
+        .is_some_and(|c| c.eq_ignore_ascii_case("timecode"))
+        && columns
+            .get(1)
+            .is_some_and(|c| c.eq_ignore_ascii_case("blendshapecount"));
+    if !looks_right {
+        return Err(format!(
+            "not a Live Link Face CSV: the header starts {:?}, expected Timecode,BlendshapeCount,...",
+            columns.iter().take(2).collect::<Vec<_>>()
+        ));
+    }
+    let names: Vec<String> = columns[2..].iter().map(|s| s.to_string()).collect();
+    if names.is_empty() {
+        return Err("the header names no blendshape columns".into());
+    }
+    if names.iter().any(|n| n.is_empty()) {
+        return Err("the header has an empty column name".into());
+    }
+    super::check_unique_names(names.iter().map(String::as_str))?;
+    Ok(names)
+}
+
+/// Reads the frame lines after the header.
+struct Rows<'a> {
+    file: &'a Path,
+    names: &'a [String],
+    fps: f64,
+    /// A BlendshapeCount that differs from the columns is warned about once per file.
+    count_warned: bool,
+}
+
+impl Rows<'_> {
+    /// One frame line: its timecode and its values (the error without the line number).
+    fn row(
+        &mut self,
+        line: &str,
+        line_no: usize,
+    ) -> std::result::Result<(Timecode, Vec<f64>), String> {
+        let (names, fps) = (self.names, self.fps);
+        let fields: Vec<&str> = line.split(',').map(str::trim).collect();
+        if fields.len() != names.len() + 2 {
+            return Err(format!(
+                "{} fields, the header has {}",
+                fields.len(),
+                names.len() + 2
+            ));
+        }
+        let tc = Timecode::parse(fields[0])?;
+        if f64::from(tc.frames) >= fps.round() {
+            return Err(format!(
+                "timecode {} has frame {} at {fps} fps",
+                fields[0], tc.frames
+            ));
+        }
+        match fields[1].parse::<usize>() {
+            Ok(n) if n == names.len() => {}
+            Ok(n) if !self.count_warned => {
+                self.count_warned = true;
+                tracing::warn!(file = %self.file.display(), line = line_no, count = n, columns = names.len(),
+                    "BlendshapeCount differs from the number of value columns; reading the columns");
+            }
+            Ok(_) => {}
+            Err(_) => {
+                return Err(format!("BlendshapeCount {:?} is not a number", fields[1]));
+            }
+        }
+        let mut values = Vec::with_capacity(names.len());
+        for (col, field) in fields[2..].iter().enumerate() {
+            let v: f64 = field
+                .parse()
+                .map_err(|_| format!("{} is {field:?}, not a number", names[col]))?;
+            super::check_finite(v, || names[col].clone())?;
+            values.push(v);
+        }
+        Ok((tc, values))
+    }
+}
+
+/// The gaps between consecutive timecodes (`line_nos`: each frame's line, for the errors).
+fn find_dropped(
+    timecodes: &[Timecode],
+    line_nos: &[usize],
+    fps: f64,
+) -> std::result::Result<Vec<Dropped>, String> {
+    let mut dropped = Vec::new();
+    let day = 86_400.0 * fps.round();
+    for (row, pair) in timecodes.windows(2).enumerate() {
+        let mut step = pair[1].frame_number(fps) - pair[0].frame_number(fps);
+        if step < -day / 2.0 {
+            // Recorded across midnight.
+            step += day;
+        }
+        let line_no = line_nos[row + 1];
+        if step < 0.5 {
+            return Err(format!(
+                "line {line_no}: timecodes not consecutive: the timecode goes back or repeats ({:.3} frames)",
+                step
+            ));
+        }
+        let missing = (step.round() as usize).saturating_sub(1);
+        if missing > 0 {
+            dropped.push(Dropped {
+                after_row: row,
+                missing,
+            });
+        }
+    }
+    Ok(dropped)
 }

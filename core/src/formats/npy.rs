@@ -120,6 +120,44 @@ impl Dtype {
 pub fn from_slice(bytes: &[u8], name: impl AsRef<Path>) -> Result<Npy> {
     let name = name.as_ref();
     let fail = |reason: String| Error::format(name, reason);
+    let (header, header_end) = read_header(bytes, name)?;
+    let (dtype, fortran_order, shape) =
+        parse_header(&header).map_err(|e| fail(format!("bad header: {e}")))?;
+
+    let count = shape
+        .iter()
+        .try_fold(1usize, |acc, &n| acc.checked_mul(n))
+        .ok_or_else(|| fail(format!("shape {shape:?} is too large")))?;
+    let needed = count
+        .checked_mul(dtype.item_size())
+        .ok_or_else(|| fail(format!("shape {shape:?} is too large")))?;
+    let body = &bytes[header_end..];
+    if body.len() < needed {
+        return Err(fail(format!(
+            "truncated: shape {shape:?} needs {needed} bytes of data, the file has {}",
+            body.len()
+        )));
+    }
+    if body.len() > needed {
+        tracing::warn!(file = %name.display(), extra = body.len() - needed, "trailing bytes after the .npy data ignored");
+    }
+    let data = decode_body(&body[..needed], dtype, count).map_err(fail)?;
+    // Zero-width strings ('<U0') have no chunks to iterate; give them their empty elements.
+    let data = match data {
+        NpyData::Str(s) if s.len() < count => NpyData::Str(vec![String::new(); count]),
+        other => other,
+    };
+    let data = if fortran_order && shape.len() > 1 {
+        to_c_order(data, &shape)
+    } else {
+        data
+    };
+    Ok(Npy { shape, data })
+}
+
+/// The magic, the format version and the header: the header's text, and where the data starts.
+fn read_header(bytes: &[u8], name: &Path) -> Result<(String, usize)> {
+    let fail = |reason: String| Error::format(name, reason);
     if bytes.len() < 10 || &bytes[..6] != MAGIC {
         return Err(fail(
             "not a NumPy .npy file (bad magic; expected \\x93NUMPY)".into(),
@@ -159,29 +197,13 @@ pub fn from_slice(bytes: &[u8], name: impl AsRef<Path>) -> Result<Npy> {
     } else {
         header_bytes.iter().map(|&b| b as char).collect()
     };
-    let (dtype, fortran_order, shape) =
-        parse_header(&header).map_err(|e| fail(format!("bad header: {e}")))?;
+    Ok((header, header_end))
+}
 
-    let count = shape
-        .iter()
-        .try_fold(1usize, |acc, &n| acc.checked_mul(n))
-        .ok_or_else(|| fail(format!("shape {shape:?} is too large")))?;
-    let needed = count
-        .checked_mul(dtype.item_size())
-        .ok_or_else(|| fail(format!("shape {shape:?} is too large")))?;
-    let body = &bytes[header_end..];
-    if body.len() < needed {
-        return Err(fail(format!(
-            "truncated: shape {shape:?} needs {needed} bytes of data, the file has {}",
-            body.len()
-        )));
-    }
-    if body.len() > needed {
-        tracing::warn!(file = %name.display(), extra = body.len() - needed, "trailing bytes after the .npy data ignored");
-    }
-    let body = &body[..needed];
+/// The `count` elements of `body` (exactly their bytes), in the file's order.
+fn decode_body(body: &[u8], dtype: Dtype, count: usize) -> std::result::Result<NpyData, String> {
     let size = dtype.item_size();
-    let data = match dtype.kind {
+    Ok(match dtype.kind {
         Kind::F32 => NpyData::Float(
             body.chunks_exact(4)
                 .map(|c| {
@@ -211,10 +233,9 @@ pub fn from_slice(bytes: &[u8], name: impl AsRef<Path>) -> Result<Npy> {
                 .take(count)
                 .enumerate()
                 .map(|(i, c)| {
-                    decode_utf32(c, dtype.big_endian)
-                        .map_err(|e| fail(format!("string [{i}]: {e}")))
+                    decode_utf32(c, dtype.big_endian).map_err(|e| format!("string [{i}]: {e}"))
                 })
-                .collect::<Result<_>>()?,
+                .collect::<std::result::Result<_, _>>()?,
         ),
         Kind::Bytes(_) => NpyData::Str(
             body.chunks_exact(size.max(1))
@@ -223,22 +244,11 @@ pub fn from_slice(bytes: &[u8], name: impl AsRef<Path>) -> Result<Npy> {
                 .map(|(i, c)| {
                     let end = c.iter().rposition(|&b| b != 0).map_or(0, |p| p + 1);
                     String::from_utf8(c[..end].to_vec())
-                        .map_err(|_| fail(format!("byte string [{i}] is not valid UTF-8")))
+                        .map_err(|_| format!("byte string [{i}] is not valid UTF-8"))
                 })
-                .collect::<Result<_>>()?,
+                .collect::<std::result::Result<_, _>>()?,
         ),
-    };
-    // Zero-width strings ('<U0') have no chunks to iterate; give them their empty elements.
-    let data = match data {
-        NpyData::Str(s) if s.len() < count => NpyData::Str(vec![String::new(); count]),
-        other => other,
-    };
-    let data = if fortran_order && shape.len() > 1 {
-        to_c_order(data, &shape)
-    } else {
-        data
-    };
-    Ok(Npy { shape, data })
+    })
 }
 
 fn decode_utf32(chunk: &[u8], big_endian: bool) -> std::result::Result<String, String> {
