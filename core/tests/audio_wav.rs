@@ -215,29 +215,31 @@ fn decodes_the_committed_fixture() {
 
 // ---- bad input --------------------------------------------------------------------------------
 
-/// A canonical 44-byte-header WAV with a 16-byte fmt chunk, every field under the test's control.
-#[allow(clippy::too_many_arguments)]
-fn raw_wav(
+/// The fields of a 16-byte fmt chunk, every one under the test's control.
+#[derive(Debug, Clone, Copy)]
+struct Fmt {
     tag: u16,
     channels: u16,
     rate: u32,
     byte_rate: u32,
     block_align: u16,
     bits: u16,
-    declared: u32,
-    data: &[u8],
-) -> Vec<u8> {
+}
+
+/// A canonical 44-byte-header WAV with that fmt chunk, whose data chunk declares `declared` bytes
+/// and holds `data`.
+fn raw_wav(fmt: Fmt, declared: u32, data: &[u8]) -> Vec<u8> {
     let mut v = Vec::new();
     v.extend_from_slice(b"RIFF");
     v.extend_from_slice(&(36 + data.len() as u32).to_le_bytes());
     v.extend_from_slice(b"WAVEfmt ");
     v.extend_from_slice(&16u32.to_le_bytes());
-    v.extend_from_slice(&tag.to_le_bytes());
-    v.extend_from_slice(&channels.to_le_bytes());
-    v.extend_from_slice(&rate.to_le_bytes());
-    v.extend_from_slice(&byte_rate.to_le_bytes());
-    v.extend_from_slice(&block_align.to_le_bytes());
-    v.extend_from_slice(&bits.to_le_bytes());
+    v.extend_from_slice(&fmt.tag.to_le_bytes());
+    v.extend_from_slice(&fmt.channels.to_le_bytes());
+    v.extend_from_slice(&fmt.rate.to_le_bytes());
+    v.extend_from_slice(&fmt.byte_rate.to_le_bytes());
+    v.extend_from_slice(&fmt.block_align.to_le_bytes());
+    v.extend_from_slice(&fmt.bits.to_le_bytes());
     v.extend_from_slice(b"data");
     v.extend_from_slice(&declared.to_le_bytes());
     v.extend_from_slice(data);
@@ -246,16 +248,15 @@ fn raw_wav(
 
 fn pcm16(rate: u32, channels: u16, data: &[u8]) -> Vec<u8> {
     let align = 2 * channels;
-    raw_wav(
-        1,
+    let fmt = Fmt {
+        tag: 1,
         channels,
         rate,
-        rate * u32::from(align),
-        align,
-        16,
-        data.len() as u32,
-        data,
-    )
+        byte_rate: rate * u32::from(align),
+        block_align: align,
+        bits: 16,
+    };
+    raw_wav(fmt, data.len() as u32, data)
 }
 
 /// Decodes `bytes` as `name`, expects an Error::Wav naming it whose reason contains `want`.
@@ -312,7 +313,18 @@ fn truncated_data() {
         "truncated: header declares 2000 bytes of samples, file has 1234",
     );
     // A streaming writer's "unknown length" placeholder is a truncation too.
-    let bytes = raw_wav(1, 1, 8_000, 8_000, 1, 8, u32::MAX, &[128; 100]);
+    let bytes = raw_wav(
+        Fmt {
+            tag: 1,
+            channels: 1,
+            rate: 8_000,
+            byte_rate: 8_000,
+            block_align: 1,
+            bits: 8,
+        },
+        u32::MAX,
+        &[128; 100],
+    );
     expect_wav_error(&bytes, "stream.wav", "truncated");
 }
 
@@ -345,14 +357,51 @@ fn not_a_wav() {
 fn weird_headers() {
     // 0 channels.
     expect_wav_error(
-        &raw_wav(1, 0, 16_000, 32_000, 2, 16, 4, &[0; 4]),
+        &raw_wav(
+            Fmt {
+                tag: 1,
+                channels: 0,
+                rate: 16_000,
+                byte_rate: 32_000,
+                block_align: 2,
+                bits: 16,
+            },
+            4,
+            &[0; 4],
+        ),
         "ch0.wav",
         "zero channels",
     );
     // 0 Hz with a consistent byte rate gets past hound; it must still be refused.
-    expect_wav_error(&raw_wav(1, 1, 0, 0, 2, 16, 4, &[0; 4]), "rate0.wav", "0 Hz");
     expect_wav_error(
-        &raw_wav(1, 1, 0, 32_000, 2, 16, 4, &[0; 4]),
+        &raw_wav(
+            Fmt {
+                tag: 1,
+                channels: 1,
+                rate: 0,
+                byte_rate: 0,
+                block_align: 2,
+                bits: 16,
+            },
+            4,
+            &[0; 4],
+        ),
+        "rate0.wav",
+        "0 Hz",
+    );
+    expect_wav_error(
+        &raw_wav(
+            Fmt {
+                tag: 1,
+                channels: 1,
+                rate: 0,
+                byte_rate: 32_000,
+                block_align: 2,
+                bits: 16,
+            },
+            4,
+            &[0; 4],
+        ),
         "rate0b.wav",
         "malformed",
     );
@@ -368,34 +417,100 @@ fn weird_headers() {
     );
     // A-law (tag 6) and ADPCM (tag 2) are not read.
     expect_wav_error(
-        &raw_wav(6, 1, 8_000, 8_000, 1, 8, 4, &[0; 4]),
+        &raw_wav(
+            Fmt {
+                tag: 6,
+                channels: 1,
+                rate: 8_000,
+                byte_rate: 8_000,
+                block_align: 1,
+                bits: 8,
+            },
+            4,
+            &[0; 4],
+        ),
         "alaw.wav",
         "unsupported",
     );
     expect_wav_error(
-        &raw_wav(2, 1, 8_000, 16_000, 2, 16, 4, &[0; 4]),
+        &raw_wav(
+            Fmt {
+                tag: 2,
+                channels: 1,
+                rate: 8_000,
+                byte_rate: 16_000,
+                block_align: 2,
+                bits: 16,
+            },
+            4,
+            &[0; 4],
+        ),
         "adpcm.wav",
         "unsupported",
     );
     // 64-bit float.
     expect_wav_error(
-        &raw_wav(3, 1, 8_000, 64_000, 8, 64, 8, &[0; 8]),
+        &raw_wav(
+            Fmt {
+                tag: 3,
+                channels: 1,
+                rate: 8_000,
+                byte_rate: 64_000,
+                block_align: 8,
+                bits: 64,
+            },
+            8,
+            &[0; 8],
+        ),
         "f64.wav",
         "float",
     );
     // 12 bits, 0 bits, block align smaller than the sample.
     expect_wav_error(
-        &raw_wav(1, 1, 8_000, 16_000, 2, 12, 4, &[0; 4]),
+        &raw_wav(
+            Fmt {
+                tag: 1,
+                channels: 1,
+                rate: 8_000,
+                byte_rate: 16_000,
+                block_align: 2,
+                bits: 12,
+            },
+            4,
+            &[0; 4],
+        ),
         "b12.wav",
         "malformed",
     );
     expect_wav_error(
-        &raw_wav(1, 1, 8_000, 16_000, 2, 0, 4, &[0; 4]),
+        &raw_wav(
+            Fmt {
+                tag: 1,
+                channels: 1,
+                rate: 8_000,
+                byte_rate: 16_000,
+                block_align: 2,
+                bits: 0,
+            },
+            4,
+            &[0; 4],
+        ),
         "b0.wav",
         "malformed",
     );
     expect_wav_error(
-        &raw_wav(1, 2, 8_000, 8_000, 1, 16, 4, &[0; 4]),
+        &raw_wav(
+            Fmt {
+                tag: 1,
+                channels: 2,
+                rate: 8_000,
+                byte_rate: 8_000,
+                block_align: 1,
+                bits: 16,
+            },
+            4,
+            &[0; 4],
+        ),
         "align.wav",
         "malformed",
     );
@@ -409,7 +524,18 @@ fn non_finite_float_samples() {
     for v in [0.0f32, 0.5, f32::NAN, 0.1] {
         data.extend_from_slice(&v.to_le_bytes());
     }
-    let bytes = raw_wav(3, 1, 16_000, 64_000, 4, 32, data.len() as u32, &data);
+    let bytes = raw_wav(
+        Fmt {
+            tag: 3,
+            channels: 1,
+            rate: 16_000,
+            byte_rate: 64_000,
+            block_align: 4,
+            bits: 32,
+        },
+        data.len() as u32,
+        &data,
+    );
     expect_wav_error(&bytes, "nan.wav", "not finite");
 }
 

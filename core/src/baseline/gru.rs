@@ -131,7 +131,13 @@ impl GruBaseline {
                 let f = Tensor::from_slice(&f)
                     .view([(t.frame_count() * config.rate) as i64, bands as i64])
                     .to_device(device);
-                data::take_tensors(t, Some(&f), channels, &mean, &std, &[], 0.0, device)
+                let part = data::PartTargets {
+                    channels,
+                    mean: &mean,
+                    std: &std,
+                    key_sigma: 0.0,
+                };
+                data::take_tensors(t, Some(&f), &[], &part, device)
             })
             .collect();
         let vs = nn::VarStore::new(device);

@@ -72,19 +72,33 @@ pub struct TakeTensors {
     pub latent: Option<Tensor>,
 }
 
-/// Builds the part's tensors for a take. A channel the take lacks reads as its training mean
-/// (normalised 0) with no keys.
-#[allow(clippy::too_many_arguments)]
+/// What a part's targets are made of, the same for every take: its channels, their training
+/// normalisation and the width of the soft key labels.
+#[derive(Debug, Clone, Copy)]
+pub struct PartTargets<'a> {
+    pub channels: &'a [String],
+    /// Each channel's training mean: values are normalised to `(v - mean) / std`.
+    pub mean: &'a [f64],
+    pub std: &'a [f64],
+    /// The Gaussian sigma of the soft key labels, in frames (0: 1 at the key's frame alone).
+    pub key_sigma: f64,
+}
+
+/// Builds the part's tensors for a take, with its emotion condition `cond`. A channel the take
+/// lacks reads as its training mean (normalised 0) with no keys.
 pub fn take_tensors(
     take: &Take,
     features: Option<&Tensor>,
-    channels: &[String],
-    mean: &[f64],
-    std: &[f64],
     cond: &[f32],
-    sigma: f64,
+    part: &PartTargets,
     device: Device,
 ) -> TakeTensors {
+    let PartTargets {
+        channels,
+        mean,
+        std,
+        key_sigma: sigma,
+    } = *part;
     let n = take.frame_count();
     let c = channels.len();
     let mut values = vec![0f32; n * c];

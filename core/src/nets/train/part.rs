@@ -52,11 +52,13 @@ pub(super) fn train_part(
             data::take_tensors(
                 take,
                 f.as_ref(),
-                &channels,
-                &mean,
-                &std,
                 &data::condition(ctx.character, &take.emotion),
-                config.keys.sigma,
+                &data::PartTargets {
+                    channels: &channels,
+                    mean: &mean,
+                    std: &std,
+                    key_sigma: config.keys.sigma,
+                },
                 ctx.device,
             )
         })
