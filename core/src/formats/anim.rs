@@ -109,8 +109,18 @@ impl Anim {
     }
 }
 
+impl json::JsonFormat for Anim {
+    const FORMAT: &'static str = FORMAT;
+    const VERSION: u64 = VERSION;
+    const PRETTY: bool = false;
+
+    fn check_content(&self) -> std::result::Result<(), String> {
+        self.check()
+    }
+}
+
 pub fn read(path: &Path) -> Result<Anim> {
-    from_slice(&super::read_bytes(path)?, path)
+    json::read(path)
 }
 
 pub fn from_str(text: &str, name: impl AsRef<Path>) -> Result<Anim> {
@@ -118,21 +128,14 @@ pub fn from_str(text: &str, name: impl AsRef<Path>) -> Result<Anim> {
 }
 
 pub fn from_slice(bytes: &[u8], name: impl AsRef<Path>) -> Result<Anim> {
-    let name = name.as_ref();
-    let anim: Anim = json::parse(bytes, name, FORMAT, VERSION)?;
-    anim.check().map_err(|reason| Error::format(name, reason))?;
-    Ok(anim)
+    json::from_slice(bytes, name.as_ref())
 }
 
 /// The file's bytes (compact JSON: an anim holds thousands of samples).
 pub fn to_vec(anim: &Anim) -> Result<Vec<u8>> {
-    anim.check()
-        .map_err(|reason| Error::Invalid(format!("invalid {FORMAT}: {reason}")))?;
-    json::to_vec(anim, FORMAT, VERSION, false)
+    json::encode(anim)
 }
 
 pub fn write(path: &Path, anim: &Anim) -> Result<()> {
-    anim.check()
-        .map_err(|reason| Error::format(path, format!("refusing to write: {reason}")))?;
-    super::write_atomic(path, &json::to_vec(anim, FORMAT, VERSION, false)?)
+    json::write(path, anim)
 }

@@ -24,14 +24,52 @@ struct Head {
     version: Option<serde_json::Value>,
 }
 
+/// One of our JSON formats: its envelope, how it is laid out, and what it requires beyond what
+/// serde's types do.
+pub(crate) trait JsonFormat: Serialize + DeserializeOwned {
+    const FORMAT: &'static str;
+    const VERSION: u64;
+    /// Indented, for the small files people read (keys, publish, settings); anim files with
+    /// thousands of samples stay compact.
+    const PRETTY: bool;
+
+    /// Everything the format requires that serde's types do not (the reason when not).
+    fn check_content(&self) -> std::result::Result<(), String>;
+}
+
+/// Reads and checks a file of format `T`, naming it in every error.
+pub(crate) fn read<T: JsonFormat>(path: &Path) -> Result<T> {
+    from_slice(&super::read_bytes(path)?, path)
+}
+
+/// Parses and checks bytes of format `T`; `name` labels the errors.
+pub(crate) fn from_slice<T: JsonFormat>(bytes: &[u8], name: &Path) -> Result<T> {
+    let value: T = parse(bytes, name, T::FORMAT, T::VERSION)?;
+    value
+        .check_content()
+        .map_err(|reason| Error::format(name, reason))?;
+    Ok(value)
+}
+
+/// The file's bytes, once `value` is checked.
+pub(crate) fn encode<T: JsonFormat>(value: &T) -> Result<Vec<u8>> {
+    value
+        .check_content()
+        .map_err(|reason| Error::Invalid(format!("invalid {}: {reason}", T::FORMAT)))?;
+    to_vec(value, T::FORMAT, T::VERSION, T::PRETTY)
+}
+
+/// Checks `value` and writes it to `path` atomically (an error names the file).
+pub(crate) fn write<T: JsonFormat>(path: &Path, value: &T) -> Result<()> {
+    value
+        .check_content()
+        .map_err(|reason| Error::format(path, format!("refusing to write: {reason}")))?;
+    super::write_atomic(path, &to_vec(value, T::FORMAT, T::VERSION, T::PRETTY)?)
+}
+
 /// Parses one of our JSON files: checks the envelope, then the body into `T`, with the path of a
 /// bad field in the message (`channels[2].keys[0].frame: invalid type ...`).
-pub(crate) fn parse<T: DeserializeOwned>(
-    bytes: &[u8],
-    name: &Path,
-    format: &str,
-    version: u64,
-) -> Result<T> {
+fn parse<T: DeserializeOwned>(bytes: &[u8], name: &Path, format: &str, version: u64) -> Result<T> {
     let fail = |reason: String| Error::format(name, reason);
     // serde would read a JSON array positionally into `Head`; only an object is one of our files.
     let first = bytes.iter().find(|b| !b.is_ascii_whitespace());
@@ -100,14 +138,8 @@ struct Envelope<'a, T> {
     body: &'a T,
 }
 
-/// Serialises `body` with the envelope in front. `pretty` for the small files people read (keys,
-/// publish, settings); anim files with thousands of samples stay compact.
-pub(crate) fn to_vec<T: Serialize>(
-    body: &T,
-    format: &str,
-    version: u64,
-    pretty: bool,
-) -> Result<Vec<u8>> {
+/// Serialises `body` with the envelope in front, indented when `pretty`.
+fn to_vec<T: Serialize>(body: &T, format: &str, version: u64, pretty: bool) -> Result<Vec<u8>> {
     let envelope = Envelope {
         format,
         version,

@@ -136,8 +136,18 @@ impl KeyFile {
     }
 }
 
+impl json::JsonFormat for KeyFile {
+    const FORMAT: &'static str = FORMAT;
+    const VERSION: u64 = VERSION;
+    const PRETTY: bool = true;
+
+    fn check_content(&self) -> std::result::Result<(), String> {
+        self.check()
+    }
+}
+
 pub fn read(path: &Path) -> Result<KeyFile> {
-    from_slice(&super::read_bytes(path)?, path)
+    json::read(path)
 }
 
 pub fn from_str(text: &str, name: impl AsRef<Path>) -> Result<KeyFile> {
@@ -145,20 +155,13 @@ pub fn from_str(text: &str, name: impl AsRef<Path>) -> Result<KeyFile> {
 }
 
 pub fn from_slice(bytes: &[u8], name: impl AsRef<Path>) -> Result<KeyFile> {
-    let name = name.as_ref();
-    let keys: KeyFile = json::parse(bytes, name, FORMAT, VERSION)?;
-    keys.check().map_err(|reason| Error::format(name, reason))?;
-    Ok(keys)
+    json::from_slice(bytes, name.as_ref())
 }
 
 pub fn to_vec(keys: &KeyFile) -> Result<Vec<u8>> {
-    keys.check()
-        .map_err(|reason| Error::Invalid(format!("invalid {FORMAT}: {reason}")))?;
-    json::to_vec(keys, FORMAT, VERSION, true)
+    json::encode(keys)
 }
 
 pub fn write(path: &Path, keys: &KeyFile) -> Result<()> {
-    keys.check()
-        .map_err(|reason| Error::format(path, format!("refusing to write: {reason}")))?;
-    super::write_atomic(path, &json::to_vec(keys, FORMAT, VERSION, true)?)
+    json::write(path, keys)
 }

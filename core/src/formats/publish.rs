@@ -248,8 +248,18 @@ pub fn check_audio_range(
     Ok(())
 }
 
+impl json::JsonFormat for Publish {
+    const FORMAT: &'static str = FORMAT;
+    const VERSION: u64 = VERSION;
+    const PRETTY: bool = true;
+
+    fn check_content(&self) -> std::result::Result<(), String> {
+        self.check()
+    }
+}
+
 pub fn read(path: &Path) -> Result<Publish> {
-    from_slice(&super::read_bytes(path)?, path)
+    json::read(path)
 }
 
 pub fn from_str(text: &str, name: impl AsRef<Path>) -> Result<Publish> {
@@ -257,24 +267,13 @@ pub fn from_str(text: &str, name: impl AsRef<Path>) -> Result<Publish> {
 }
 
 pub fn from_slice(bytes: &[u8], name: impl AsRef<Path>) -> Result<Publish> {
-    let name = name.as_ref();
-    let publish: Publish = json::parse(bytes, name, FORMAT, VERSION)?;
-    publish
-        .check()
-        .map_err(|reason| Error::format(name, reason))?;
-    Ok(publish)
+    json::from_slice(bytes, name.as_ref())
 }
 
 pub fn to_vec(publish: &Publish) -> Result<Vec<u8>> {
-    publish
-        .check()
-        .map_err(|reason| Error::Invalid(format!("invalid {FORMAT}: {reason}")))?;
-    json::to_vec(publish, FORMAT, VERSION, true)
+    json::encode(publish)
 }
 
 pub fn write(path: &Path, publish: &Publish) -> Result<()> {
-    publish
-        .check()
-        .map_err(|reason| Error::format(path, format!("refusing to write: {reason}")))?;
-    super::write_atomic(path, &json::to_vec(publish, FORMAT, VERSION, true)?)
+    json::write(path, publish)
 }

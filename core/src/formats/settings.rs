@@ -290,8 +290,18 @@ impl Settings {
     }
 }
 
+impl json::JsonFormat for Settings {
+    const FORMAT: &'static str = FORMAT;
+    const VERSION: u64 = VERSION;
+    const PRETTY: bool = true;
+
+    fn check_content(&self) -> std::result::Result<(), String> {
+        self.check()
+    }
+}
+
 pub fn read(path: &Path) -> Result<Settings> {
-    from_slice(&super::read_bytes(path)?, path)
+    json::read(path)
 }
 
 pub fn from_str(text: &str, name: impl AsRef<Path>) -> Result<Settings> {
@@ -299,24 +309,13 @@ pub fn from_str(text: &str, name: impl AsRef<Path>) -> Result<Settings> {
 }
 
 pub fn from_slice(bytes: &[u8], name: impl AsRef<Path>) -> Result<Settings> {
-    let name = name.as_ref();
-    let settings: Settings = json::parse(bytes, name, FORMAT, VERSION)?;
-    settings
-        .check()
-        .map_err(|reason| Error::format(name, reason))?;
-    Ok(settings)
+    json::from_slice(bytes, name.as_ref())
 }
 
 pub fn to_vec(settings: &Settings) -> Result<Vec<u8>> {
-    settings
-        .check()
-        .map_err(|reason| Error::Invalid(format!("invalid {FORMAT}: {reason}")))?;
-    json::to_vec(settings, FORMAT, VERSION, true)
+    json::encode(settings)
 }
 
 pub fn write(path: &Path, settings: &Settings) -> Result<()> {
-    settings
-        .check()
-        .map_err(|reason| Error::format(path, format!("refusing to write: {reason}")))?;
-    super::write_atomic(path, &json::to_vec(settings, FORMAT, VERSION, true)?)
+    json::write(path, settings)
 }
