@@ -125,6 +125,22 @@ macro_rules! job_columns {
     };
 }
 
+/// The fence of every write a lease holder makes: the job is still running under this lease
+/// (`$1` the job's id, `$2` the lease owner, `$3` the attempt; see [`update_fenced`]).
+macro_rules! lease_fence {
+    () => {
+        " WHERE id = $1 AND state = 'running' AND lease_owner = $2 AND attempts = $3"
+    };
+}
+
+/// `UPDATE jobs SET <set>` fenced on the lease: `$1` to `$3` are the fence's, `set`'s values are
+/// `$4` on.
+macro_rules! fenced_update {
+    ($set:literal) => {
+        concat!("UPDATE jobs SET ", $set, lease_fence!())
+    };
+}
+
 #[derive(sqlx::FromRow)]
 struct JobRow {
     id: i64,
@@ -511,22 +527,14 @@ impl Queue {
     pub async fn heartbeat(&self, lease: &mut Lease) -> Result<()> {
         let now = now_ms();
         let expires = now.saturating_add(duration_ms(self.config.lease));
-        let changed = sqlx::query(
-            "UPDATE jobs SET lease_expires_at = $1, updated_at = $2 \
-             WHERE id = $3 AND state = 'running' AND lease_owner = $4 AND attempts = $5",
+        let mut conn = self.db.writer().acquire().await?;
+        update_fenced(
+            &mut conn,
+            lease,
+            fenced_update!("lease_expires_at = $4, updated_at = $5"),
+            |q| q.bind(expires).bind(now),
         )
-        .bind(expires)
-        .bind(now)
-        .bind(lease.job.id.0)
-        .bind(&lease.owner)
-        .bind(i64::from(lease.attempt))
-        .execute(self.db.writer())
-        .await?
-        .rows_affected();
-        if changed != 1 {
-            let mut conn = self.db.writer().acquire().await?;
-            return Err(fence_error(&mut conn, lease).await);
-        }
+        .await?;
         lease.expires_at = to_datetime(expires);
         Ok(())
     }
@@ -537,22 +545,16 @@ impl Queue {
         let result = to_json("job result", result)?;
         let now = now_ms();
         let mut tx = self.db.begin(Serial::Rows).await?;
-        let changed = sqlx::query(
-            "UPDATE jobs SET state = 'succeeded', result = $1, lease_owner = NULL, \
-                 lease_expires_at = NULL, finished_at = $2, updated_at = $2 \
-             WHERE id = $3 AND state = 'running' AND lease_owner = $4 AND attempts = $5",
+        update_fenced(
+            &mut tx,
+            lease,
+            fenced_update!(
+                "state = 'succeeded', result = $4, lease_owner = NULL, \
+                 lease_expires_at = NULL, finished_at = $5, updated_at = $5"
+            ),
+            |q| q.bind(result).bind(now),
         )
-        .bind(result)
-        .bind(now)
-        .bind(lease.job.id.0)
-        .bind(&lease.owner)
-        .bind(i64::from(lease.attempt))
-        .execute(&mut *tx)
-        .await?
-        .rows_affected();
-        if changed != 1 {
-            return Err(fence_error(&mut tx, lease).await);
-        }
+        .await?;
         finish_attempt(&mut tx, lease, AttemptOutcome::Succeeded, None, now).await?;
         tx.commit().await?;
         Ok(())
@@ -564,16 +566,13 @@ impl Queue {
         let now = now_ms();
         let mut tx = self.db.begin(Serial::Rows).await?;
         let current: Option<JobRow> = sqlx::query_as(self.db.pick(&[
+            concat!("SELECT ", job_columns!(), " FROM jobs", lease_fence!()),
             concat!(
                 "SELECT ",
                 job_columns!(),
-                " FROM jobs WHERE id = $1 AND state = 'running' AND lease_owner = $2 AND attempts = $3"
-            ),
-            concat!(
-                "SELECT ",
-                job_columns!(),
-                " FROM jobs WHERE id = $1 AND state = 'running' AND lease_owner = $2 AND attempts = $3 \
-                 FOR UPDATE"
+                " FROM jobs",
+                lease_fence!(),
+                " FOR UPDATE"
             ),
         ]))
         .bind(lease.job.id.0)
@@ -601,25 +600,22 @@ impl Queue {
             ),
             None => ("dead", now, Some(now), FailOutcome::Dead),
         };
-        let changed = sqlx::query(
-            "UPDATE jobs SET state = $1, run_after = $2, last_error = $3, lease_owner = NULL, \
-                 lease_expires_at = NULL, finished_at = $4, updated_at = $5 \
-             WHERE id = $6 AND state = 'running' AND lease_owner = $7 AND attempts = $8",
+        update_fenced(
+            &mut tx,
+            lease,
+            fenced_update!(
+                "state = $4, run_after = $5, last_error = $6, lease_owner = NULL, \
+                 lease_expires_at = NULL, finished_at = $7, updated_at = $8"
+            ),
+            |q| {
+                q.bind(state)
+                    .bind(run_after)
+                    .bind(error)
+                    .bind(finished_at)
+                    .bind(now)
+            },
         )
-        .bind(state)
-        .bind(run_after)
-        .bind(error)
-        .bind(finished_at)
-        .bind(now)
-        .bind(lease.job.id.0)
-        .bind(&lease.owner)
-        .bind(i64::from(lease.attempt))
-        .execute(&mut *tx)
-        .await?
-        .rows_affected();
-        if changed != 1 {
-            return Err(fence_error(&mut tx, lease).await);
-        }
+        .await?;
         finish_attempt(&mut tx, lease, AttemptOutcome::Failed, Some(error), now).await?;
         tx.commit().await?;
         match outcome {
@@ -638,21 +634,16 @@ impl Queue {
         let now = now_ms();
         let mut tx = self.db.begin(Serial::Rows).await?;
         // One more attempt in the budget: the interrupted one was not the job's fault.
-        let changed = sqlx::query(
-            "UPDATE jobs SET state = 'pending', run_after = $1, max_attempts = max_attempts + 1, \
-                 lease_owner = NULL, lease_expires_at = NULL, updated_at = $1 \
-             WHERE id = $2 AND state = 'running' AND lease_owner = $3 AND attempts = $4",
+        update_fenced(
+            &mut tx,
+            lease,
+            fenced_update!(
+                "state = 'pending', run_after = $4, max_attempts = max_attempts + 1, \
+                 lease_owner = NULL, lease_expires_at = NULL, updated_at = $4"
+            ),
+            |q| q.bind(now),
         )
-        .bind(now)
-        .bind(lease.job.id.0)
-        .bind(&lease.owner)
-        .bind(i64::from(lease.attempt))
-        .execute(&mut *tx)
-        .await?
-        .rows_affected();
-        if changed != 1 {
-            return Err(fence_error(&mut tx, lease).await);
-        }
+        .await?;
         finish_attempt(
             &mut tx,
             lease,
@@ -988,6 +979,28 @@ async fn finish_attempt(
     .bind(i64::from(lease.attempt))
     .execute(&mut *conn)
     .await?;
+    Ok(())
+}
+
+type AnyQuery<'q> = sqlx::query::Query<'q, sqlx::Any, sqlx::any::AnyArguments>;
+
+/// Runs `sql` (a [`fenced_update!`]) for `lease`, binding the fence's `$1` to `$3` and then, by
+/// `bind`, the SET clause's values. Fails with [`Error::LeaseLost`] (and changes nothing) unless it
+/// changed exactly the one row: the lease must still be the job's current one.
+async fn update_fenced<'q>(
+    conn: &mut AnyConnection,
+    lease: &'q Lease,
+    sql: &'static str,
+    bind: impl FnOnce(AnyQuery<'q>) -> AnyQuery<'q>,
+) -> Result<()> {
+    let query = sqlx::query(sql)
+        .bind(lease.job.id.0)
+        .bind(&lease.owner)
+        .bind(i64::from(lease.attempt));
+    let changed = bind(query).execute(&mut *conn).await?.rows_affected();
+    if changed != 1 {
+        return Err(fence_error(conn, lease).await);
+    }
     Ok(())
 }
 
