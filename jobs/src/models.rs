@@ -425,20 +425,8 @@ impl ModelStore {
         };
         let outcome = match verdict {
             Ok(reason) => {
-                if let Some((active_id, _)) = &active {
-                    sqlx::query("UPDATE models SET state = 'retired' WHERE id = $1")
-                        .bind(active_id)
-                        .execute(&mut *tx)
-                        .await?;
-                }
-                sqlx::query(
-                    "UPDATE models SET state = 'active', activated_at = $1, gate_reason = $2 WHERE id = $3",
-                )
-                .bind(now)
-                .bind(&reason)
-                .bind(id)
-                .execute(&mut *tx)
-                .await?;
+                let retired = active.as_ref().map(|(active_id, _)| *active_id);
+                activate(&mut tx, id, retired, &reason, now).await?;
                 GateOutcome::Promoted {
                     version,
                     replaced: active.map(|(_, a)| a.version),
@@ -538,24 +526,12 @@ impl ModelStore {
             }
         }
         self.load_verified(&mut tx, id, info).await?;
-        if let Some((active_id, _)) = &active {
-            sqlx::query("UPDATE models SET state = 'retired' WHERE id = $1")
-                .bind(active_id)
-                .execute(&mut *tx)
-                .await?;
-        }
         let reason = match &active {
             Some((_, a)) => format!("rolled back from v{}", a.version),
             None => "rolled back to".to_owned(),
         };
-        sqlx::query(
-            "UPDATE models SET state = 'active', activated_at = $1, gate_reason = $2 WHERE id = $3",
-        )
-        .bind(now)
-        .bind(&reason)
-        .bind(id)
-        .execute(&mut *tx)
-        .await?;
+        let retired = active.as_ref().map(|(active_id, _)| *active_id);
+        activate(&mut tx, id, retired, &reason, now).await?;
         let info = get_info(&mut tx, character, target).await?.1;
         tx.commit().await?;
         info!(character, version = target, reason, "model rolled back");
@@ -698,6 +674,31 @@ fn write_bundle_file(folder: &Path, sha256: &str, bytes: &[u8]) -> Result<()> {
     let mut f = std::fs::File::create(&tmp).map_err(io)?;
     f.write_all(bytes).and_then(|()| f.sync_all()).map_err(io)?;
     std::fs::rename(&tmp, &file).map_err(io)?;
+    Ok(())
+}
+
+/// Makes model `id` the active one for `reason`, retiring `retired` (the active one, if any).
+async fn activate(
+    conn: &mut AnyConnection,
+    id: i64,
+    retired: Option<i64>,
+    reason: &str,
+    now: i64,
+) -> Result<()> {
+    if let Some(retired) = retired {
+        sqlx::query("UPDATE models SET state = 'retired' WHERE id = $1")
+            .bind(retired)
+            .execute(&mut *conn)
+            .await?;
+    }
+    sqlx::query(
+        "UPDATE models SET state = 'active', activated_at = $1, gate_reason = $2 WHERE id = $3",
+    )
+    .bind(now)
+    .bind(reason)
+    .bind(id)
+    .execute(&mut *conn)
+    .await?;
     Ok(())
 }
 
