@@ -172,84 +172,13 @@ fn main() {
         .expect("runtime");
     rt.block_on(async {
         let dir = tempfile::tempdir().expect("tempdir");
-        println!("audio2rig-jobs queue benchmark, {JOBS} jobs per run, SQLite file in {}", dir.path().display());
-
-        // Enqueue, one transaction per job (the watcher's path).
-        let q = open(dir.path(), "enqueue.sqlite").await;
-        let start = Instant::now();
-        for i in 0..JOBS {
-            q.enqueue(NewJob::new(JobKind::INFER, payload(i)).idempotency_key(format!("k{i}")))
-                .await
-                .expect("enqueue");
-        }
-        println!("enqueue, one per transaction:   {:>8.0} jobs/s", rate(JOBS, start.elapsed()));
-        // The same keys again: idempotent no-ops.
-        let start = Instant::now();
-        for i in 0..JOBS {
-            q.enqueue(NewJob::new(JobKind::INFER, payload(i)).idempotency_key(format!("k{i}")))
-                .await
-                .expect("enqueue");
-        }
-        println!("enqueue, existing key:          {:>8.0} jobs/s", rate(JOBS, start.elapsed()));
-
-        // Enqueue in batches (a rescan after startup).
-        let qb = open(dir.path(), "batch.sqlite").await;
-        let start = Instant::now();
-        for chunk in (0..JOBS).collect::<Vec<_>>().chunks(500) {
-            qb.enqueue_many(chunk.iter().map(|&i| NewJob::new(JobKind::INFER, payload(i))))
-                .await
-                .expect("enqueue_many");
-        }
-        println!("enqueue, batches of 500:        {:>8.0} jobs/s", rate(JOBS, start.elapsed()));
-
-        // The queue calls alone, no worker around them.
-        let qd = open(dir.path(), "direct.sqlite").await;
-        qd.enqueue_many((0..JOBS).map(|i| NewJob::new(JobKind::INFER, payload(i))))
-            .await
-            .expect("enqueue_many");
-        let start = Instant::now();
-        let mut claim_time = Duration::ZERO;
-        while let Some(lease) = {
-            let t = Instant::now();
-            let l = qd.claim("bench", &[]).await.expect("claim");
-            claim_time += t.elapsed();
-            l
-        } {
-            qd.complete(&lease, &json!({"keys": "x"})).await.expect("complete");
-        }
-        let elapsed = start.elapsed();
-        println!(
-            "claim-complete, direct loop:    {:>8.0} jobs/s (claim {:.0} us, complete {:.0} us)",
-            rate(JOBS, elapsed),
-            claim_time.as_secs_f64() * 1e6 / JOBS as f64,
-            (elapsed - claim_time).as_secs_f64() * 1e6 / JOBS as f64
-        );
-
+        let dir = dir.path();
+        println!("audio2rig-jobs queue benchmark, {JOBS} jobs per run, SQLite file in {}", dir.display());
+        let (q, qb) = enqueue(dir).await;
+        direct_loop(dir).await;
         println!("claim-complete, 1 worker:       {:>8.0} jobs/s", drain(&q, 1).await);
         println!("claim-complete, 4 workers:      {:>8.0} jobs/s", drain(&qb, 4).await);
-
-        // Four worker processes' worth of connections on one file, contending for the lock.
-        let qp = open(dir.path(), "procs.sqlite").await;
-        qp.enqueue_many((0..JOBS).map(|i| NewJob::new(JobKind::INFER, payload(i))))
-            .await
-            .expect("enqueue_many");
-        let shutdown = CancellationToken::new();
-        let start = Instant::now();
-        let mut runs = Vec::new();
-        for _ in 0..4 {
-            let q = open(dir.path(), "procs.sqlite").await;
-            let worker = Worker::new(q, Noop, WorkerConfig { slots: 1, kinds: Vec::new(), poll_interval: Duration::from_millis(5), owner: None });
-            runs.push(tokio::spawn(worker.run(shutdown.clone())));
-        }
-        while qp.counts().await.expect("counts")[&JobState::Succeeded] as usize != JOBS {
-            tokio::time::sleep(Duration::from_millis(50)).await;
-        }
-        let elapsed = start.elapsed();
-        shutdown.cancel();
-        for r in runs {
-            r.await.expect("join").expect("worker");
-        }
-        println!("claim-complete, 4 connections:  {:>8.0} jobs/s", rate(JOBS, elapsed));
+        connections(dir).await;
 
         q.db().checkpoint().await.expect("checkpoint");
         let bytes = q.db().size_on_disk().await.expect("size");
@@ -259,36 +188,157 @@ fn main() {
             bytes / JOBS as u64
         );
 
-        // SQLite beside PostgreSQL, each worker on connections of its own.
-        println!("\nclaim-complete, each worker on its own connections ({JOBS} jobs):");
-        println!("  workers      SQLite  PostgreSQL   (jobs/s)");
         let pg = audio2rig_pgtest::server().is_some();
-        let mut run = 0;
-        for workers in [1, 4, 16] {
-            run += 1;
-            let sqlite = drain_apart(
-                &Location::Sqlite(dir.path().join(format!("apart{run}.sqlite"))),
-                workers,
-            )
-            .await;
-            let postgres = match pg.then(audio2rig_pgtest::database).flatten() {
-                Some(url) => format!("{:>10.0}", drain_apart(&Location::Postgres(url), workers).await),
-                None => "   skipped".into(),
-            };
-            println!("  {workers:>7}  {sqlite:>10.0}  {postgres}");
-        }
+        backends(dir, pg).await;
+        wake_latencies(dir, pg).await;
+    });
+}
 
-        println!("\nenqueue on one connection -> handler start in an idle worker on others (median, p95; 100 jobs):");
-        let (m, p) = wake_latency(
-            &Location::Sqlite(dir.path().join("wake.sqlite")),
-            100,
-            Duration::from_millis(500),
+/// Enqueue one job a transaction (the watcher's path), the same keys again, and in batches (a
+/// rescan after startup); returns the two queues filled, one job a transaction and in batches.
+async fn enqueue(dir: &std::path::Path) -> (Queue, Queue) {
+    let q = open(dir, "enqueue.sqlite").await;
+    let start = Instant::now();
+    for i in 0..JOBS {
+        q.enqueue(NewJob::new(JobKind::INFER, payload(i)).idempotency_key(format!("k{i}")))
+            .await
+            .expect("enqueue");
+    }
+    println!(
+        "enqueue, one per transaction:   {:>8.0} jobs/s",
+        rate(JOBS, start.elapsed())
+    );
+    // The same keys again: idempotent no-ops.
+    let start = Instant::now();
+    for i in 0..JOBS {
+        q.enqueue(NewJob::new(JobKind::INFER, payload(i)).idempotency_key(format!("k{i}")))
+            .await
+            .expect("enqueue");
+    }
+    println!(
+        "enqueue, existing key:          {:>8.0} jobs/s",
+        rate(JOBS, start.elapsed())
+    );
+
+    let qb = open(dir, "batch.sqlite").await;
+    let start = Instant::now();
+    for chunk in (0..JOBS).collect::<Vec<_>>().chunks(500) {
+        qb.enqueue_many(
+            chunk
+                .iter()
+                .map(|&i| NewJob::new(JobKind::INFER, payload(i))),
+        )
+        .await
+        .expect("enqueue_many");
+    }
+    println!(
+        "enqueue, batches of 500:        {:>8.0} jobs/s",
+        rate(JOBS, start.elapsed())
+    );
+    (q, qb)
+}
+
+/// The queue calls alone, no worker around them.
+async fn direct_loop(dir: &std::path::Path) {
+    let qd = open(dir, "direct.sqlite").await;
+    qd.enqueue_many((0..JOBS).map(|i| NewJob::new(JobKind::INFER, payload(i))))
+        .await
+        .expect("enqueue_many");
+    let start = Instant::now();
+    let mut claim_time = Duration::ZERO;
+    while let Some(lease) = {
+        let t = Instant::now();
+        let l = qd.claim("bench", &[]).await.expect("claim");
+        claim_time += t.elapsed();
+        l
+    } {
+        qd.complete(&lease, &json!({"keys": "x"}))
+            .await
+            .expect("complete");
+    }
+    let elapsed = start.elapsed();
+    println!(
+        "claim-complete, direct loop:    {:>8.0} jobs/s (claim {:.0} us, complete {:.0} us)",
+        rate(JOBS, elapsed),
+        claim_time.as_secs_f64() * 1e6 / JOBS as f64,
+        (elapsed - claim_time).as_secs_f64() * 1e6 / JOBS as f64
+    );
+}
+
+/// Four worker processes' worth of connections on one file, contending for the lock.
+async fn connections(dir: &std::path::Path) {
+    let qp = open(dir, "procs.sqlite").await;
+    qp.enqueue_many((0..JOBS).map(|i| NewJob::new(JobKind::INFER, payload(i))))
+        .await
+        .expect("enqueue_many");
+    let shutdown = CancellationToken::new();
+    let start = Instant::now();
+    let mut runs = Vec::new();
+    for _ in 0..4 {
+        let q = open(dir, "procs.sqlite").await;
+        let worker = Worker::new(
+            q,
+            Noop,
+            WorkerConfig {
+                slots: 1,
+                kinds: Vec::new(),
+                poll_interval: Duration::from_millis(5),
+                owner: None,
+            },
+        );
+        runs.push(tokio::spawn(worker.run(shutdown.clone())));
+    }
+    while qp.counts().await.expect("counts")[&JobState::Succeeded] as usize != JOBS {
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    let elapsed = start.elapsed();
+    shutdown.cancel();
+    for r in runs {
+        r.await.expect("join").expect("worker");
+    }
+    println!(
+        "claim-complete, 4 connections:  {:>8.0} jobs/s",
+        rate(JOBS, elapsed)
+    );
+}
+
+/// SQLite beside PostgreSQL (`pg`: a server is at hand), each worker on connections of its own.
+async fn backends(dir: &std::path::Path, pg: bool) {
+    println!("\nclaim-complete, each worker on its own connections ({JOBS} jobs):");
+    println!("  workers      SQLite  PostgreSQL   (jobs/s)");
+    let mut run = 0;
+    for workers in [1, 4, 16] {
+        run += 1;
+        let sqlite = drain_apart(
+            &Location::Sqlite(dir.join(format!("apart{run}.sqlite"))),
+            workers,
         )
         .await;
-        println!("  SQLite, polling every 500 ms:         {m:>7.1} ms  {p:>7.1} ms");
-        if let Some(url) = pg.then(audio2rig_pgtest::database).flatten() {
-            let (m, p) = wake_latency(&Location::Postgres(url), 100, Duration::from_secs(2)).await;
-            println!("  PostgreSQL, LISTEN/NOTIFY (poll 2 s): {m:>7.1} ms  {p:>7.1} ms");
-        }
-    });
+        let postgres = match pg.then(audio2rig_pgtest::database).flatten() {
+            Some(url) => format!(
+                "{:>10.0}",
+                drain_apart(&Location::Postgres(url), workers).await
+            ),
+            None => "   skipped".into(),
+        };
+        println!("  {workers:>7}  {sqlite:>10.0}  {postgres}");
+    }
+}
+
+/// The wake-up latency on SQLite (polling) and, with `pg`, PostgreSQL (LISTEN/NOTIFY).
+async fn wake_latencies(dir: &std::path::Path, pg: bool) {
+    println!(
+        "\nenqueue on one connection -> handler start in an idle worker on others (median, p95; 100 jobs):"
+    );
+    let (m, p) = wake_latency(
+        &Location::Sqlite(dir.join("wake.sqlite")),
+        100,
+        Duration::from_millis(500),
+    )
+    .await;
+    println!("  SQLite, polling every 500 ms:         {m:>7.1} ms  {p:>7.1} ms");
+    if let Some(url) = pg.then(audio2rig_pgtest::database).flatten() {
+        let (m, p) = wake_latency(&Location::Postgres(url), 100, Duration::from_secs(2)).await;
+        println!("  PostgreSQL, LISTEN/NOTIFY (poll 2 s): {m:>7.1} ms  {p:>7.1} ms");
+    }
 }
