@@ -198,27 +198,19 @@ fn main() {
 /// rescan after startup); returns the two queues filled, one job a transaction and in batches.
 async fn enqueue(dir: &std::path::Path) -> (Queue, Queue) {
     let q = open(dir, "enqueue.sqlite").await;
-    let start = Instant::now();
-    for i in 0..JOBS {
-        q.enqueue(NewJob::new(JobKind::INFER, payload(i)).idempotency_key(format!("k{i}")))
-            .await
-            .expect("enqueue");
+    // The second pass enqueues the same keys again: idempotent no-ops.
+    for pass in ["one per transaction:", "existing key:"] {
+        let start = Instant::now();
+        for i in 0..JOBS {
+            q.enqueue(NewJob::new(JobKind::INFER, payload(i)).idempotency_key(format!("k{i}")))
+                .await
+                .expect("enqueue");
+        }
+        println!(
+            "enqueue, {pass:<23}{:>8.0} jobs/s",
+            rate(JOBS, start.elapsed())
+        );
     }
-    println!(
-        "enqueue, one per transaction:   {:>8.0} jobs/s",
-        rate(JOBS, start.elapsed())
-    );
-    // The same keys again: idempotent no-ops.
-    let start = Instant::now();
-    for i in 0..JOBS {
-        q.enqueue(NewJob::new(JobKind::INFER, payload(i)).idempotency_key(format!("k{i}")))
-            .await
-            .expect("enqueue");
-    }
-    println!(
-        "enqueue, existing key:          {:>8.0} jobs/s",
-        rate(JOBS, start.elapsed())
-    );
 
     let qb = open(dir, "batch.sqlite").await;
     let start = Instant::now();
