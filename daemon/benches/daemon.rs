@@ -15,7 +15,7 @@ use std::time::{Duration, Instant};
 
 use audio2rig_core::audio::write_wav;
 use audio2rig_core::synthetic::{self, SAMPLE_RATE};
-use audio2rig_daemon::layout::{Layout, PublishRequest, write_publish};
+use audio2rig_daemon::show::layout::{Layout, PublishRequest, write_publish};
 
 const SETTLE_MS: u64 = 500;
 

@@ -1,28 +1,7 @@
-//! The `audio2rig` binary's logic: command line, config, watcher, scheduler, local API.
+//! The `audio2rig` binary's logic: the command line ([`cli`]) dispatching to one module per
+//! subcommand ([`commands`]), the show on disk ([`show`]), and the daemon ([`service`]).
 
-pub mod api;
-pub mod character_cmd;
 pub mod cli;
 pub mod commands;
-pub mod config;
-pub mod confine;
-pub mod daemon;
-pub mod demo;
-pub mod drops;
-pub mod engine;
-pub mod evaluate;
-pub mod import;
-pub mod infer;
-pub mod ingest;
-pub mod keys_cmd;
-pub mod layout;
-pub mod metrics;
-pub mod openmp;
-pub mod paths;
-pub mod publish_cmd;
-pub mod scheduler;
-pub mod shutdown;
-pub mod status;
-pub mod takes;
-pub mod train;
-pub mod watch;
+pub mod service;
+pub mod show;

@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 
 use audio2rig_core::audio::write_wav;
 use audio2rig_core::synthetic::{self, SAMPLE_RATE};
-use audio2rig_daemon::layout::{Layout, PublishRequest, split_result_version, write_publish};
+use audio2rig_daemon::show::layout::{Layout, PublishRequest, split_result_version, write_publish};
 
 pub const CHARACTER: &str = "sam";
 pub const FPS: f64 = 24.0;

@@ -8,8 +8,8 @@ use audio2rig_core::baseline::GruConfig;
 use audio2rig_core::cv::{self, CvOptions};
 use audio2rig_core::nets::TrainConfig;
 
-use crate::cli::Baseline;
-use crate::train::{Bars, Loaded, load_config, load_publishes};
+use crate::commands::eval::Baseline;
+use crate::commands::train::{Bars, Loaded, load_config, load_publishes};
 
 #[derive(Debug, clap::Args)]
 pub struct CvArgs {

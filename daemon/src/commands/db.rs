@@ -3,7 +3,7 @@
 
 use std::path::PathBuf;
 
-use super::{DbArgs, block_on};
+use super::shared::{DbArgs, block_on};
 
 #[derive(Debug, clap::Args)]
 pub struct DbCommandArgs {

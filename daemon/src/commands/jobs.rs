@@ -3,7 +3,7 @@
 use audio2rig_jobs::{Job, JobFilter, JobId, JobKind, JobState, Queue, QueueConfig};
 use clap::Subcommand;
 
-use super::{DbArgs, Table, block_on, clip, print_json, when, when_opt};
+use super::shared::{DbArgs, Table, block_on, clip, print_json, when, when_opt};
 
 #[derive(Debug, clap::Args)]
 pub struct JobsArgs {

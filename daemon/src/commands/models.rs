@@ -6,7 +6,7 @@ use anyhow::Context;
 use audio2rig_jobs::{GateConfig, GateOutcome, ModelInfo, ModelStore};
 use clap::Subcommand;
 
-use super::{DbArgs, Table, block_on, clip, print_json, when, when_opt};
+use super::shared::{DbArgs, Table, block_on, clip, print_json, when, when_opt};
 
 #[derive(Debug, clap::Args)]
 pub struct ModelsArgs {

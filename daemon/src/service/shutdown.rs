@@ -1,5 +1,5 @@
 //! Graceful shutdown, as in mini-redis: every task holds a [`Shutdown`] and stops when it fires.
-//! Only [`crate::daemon::Daemon::stop`] fires it: `daemon::run` calls that on the first SIGINT or
+//! Only [`crate::service::daemon::Daemon::stop`] fires it: `daemon::run` calls that on the first SIGINT or
 //! SIGTERM ([`signal`]), and the demo when it is done with the daemon. A component that fails
 //! does not: a job worker that stops is logged, and the rest of the daemon runs on.
 

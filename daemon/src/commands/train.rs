@@ -12,7 +12,7 @@ use audio2rig_core::nets::{self, Net, Progress, TrainConfig, TrainInput};
 use audio2rig_core::{Error, Result};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
-use crate::takes;
+use crate::show::takes;
 
 #[derive(Debug, clap::Args)]
 pub struct TrainArgs {

@@ -3,17 +3,12 @@
 //! for a person (from the running daemon's API, or from the database when it is not running).
 
 use std::collections::BTreeMap;
-use std::io::{Read, Write};
-use std::net::{SocketAddr, TcpStream};
 use std::time::Duration;
 
-use audio2rig_jobs::{
-    Db, DbOptions, Hosts, JobFilter, JobKind, JobState, ModelState, ModelStore, Queue, Shots,
-};
+use audio2rig_jobs::{Hosts, JobFilter, JobKind, JobState, ModelState, ModelStore, Queue, Shots};
 use serde::{Deserialize, Serialize};
 
-use crate::config::Config;
-use crate::daemon::{Handle, RecentError};
+use crate::service::daemon::{Handle, RecentError};
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct StatusReport {
@@ -413,119 +408,6 @@ pub fn render(r: &StatusReport) -> String {
             e.path.as_ref().map(|p| format!(" {p}")).unwrap_or_default(),
             e.message
         );
-    }
-    out
-}
-
-/// `audio2rig status`: asks the running daemon; when none answers, reads the database.
-pub fn print(config: &Config, json: bool) -> anyhow::Result<()> {
-    let address = std::fs::read_to_string(config.api_address_file())
-        .ok()
-        .and_then(|s| s.trim().parse::<SocketAddr>().ok())
-        .unwrap_or(config.api.address);
-    let report = match http_get(
-        address,
-        "/status",
-        config.api.token.as_deref(),
-        Duration::from_secs(3),
-    ) {
-        Ok((200, body)) => serde_json::from_str::<StatusReport>(&body)?,
-        _ => {
-            let rt = tokio::runtime::Builder::new_current_thread()
-                .enable_all()
-                .build()?;
-            rt.block_on(async {
-                let db = Db::open_with(
-                    config.database.clone(),
-                    DbOptions {
-                        create_if_missing: false,
-                        ..DbOptions::default()
-                    },
-                )
-                .await?;
-                let queue = Queue::new(db.clone(), Default::default());
-                let models = ModelStore::new(db.clone(), Default::default());
-                let shots = Shots::new(db.clone());
-                let hosts = Hosts::new(db.clone());
-                let r = build(
-                    &queue,
-                    &models,
-                    &shots,
-                    &hosts,
-                    config.characters.keys(),
-                    None,
-                )
-                .await;
-                db.close().await;
-                anyhow::Ok(r?)
-            })?
-        }
-    };
-    if json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
-    } else {
-        print!("{}", render(&report));
-    }
-    Ok(())
-}
-
-/// A minimal HTTP/1.1 GET over loopback (the status command's only request).
-pub fn http_get(
-    address: SocketAddr,
-    path: &str,
-    token: Option<&str>,
-    timeout: Duration,
-) -> std::io::Result<(u16, String)> {
-    let mut stream = TcpStream::connect_timeout(&address, timeout)?;
-    stream.set_read_timeout(Some(timeout))?;
-    stream.set_write_timeout(Some(timeout))?;
-    let auth = token
-        .map(|t| format!("Authorization: Bearer {t}\r\n"))
-        .unwrap_or_default();
-    // The Host is loopback's name: the API answers no other unless allow_remote.
-    let host = if address.ip().is_loopback() {
-        format!("localhost:{}", address.port())
-    } else {
-        address.to_string()
-    };
-    write!(
-        stream,
-        "GET {path} HTTP/1.1\r\nHost: {host}\r\n{auth}Connection: close\r\n\r\n"
-    )?;
-    let mut raw = Vec::new();
-    stream.read_to_end(&mut raw)?;
-    let text = String::from_utf8_lossy(&raw);
-    let (head, body) = text
-        .split_once("\r\n\r\n")
-        .ok_or_else(|| std::io::Error::other("not an HTTP response"))?;
-    let code = head
-        .split_whitespace()
-        .nth(1)
-        .and_then(|c| c.parse().ok())
-        .ok_or_else(|| std::io::Error::other("no status code"))?;
-    let chunked = head.lines().any(|l| {
-        l.to_ascii_lowercase()
-            .starts_with("transfer-encoding: chunked")
-    });
-    let body = if chunked {
-        dechunk(body)
-    } else {
-        body.to_string()
-    };
-    Ok((code, body))
-}
-
-fn dechunk(mut body: &str) -> String {
-    let mut out = String::new();
-    while let Some((size, rest)) = body.split_once("\r\n") {
-        let Ok(n) = usize::from_str_radix(size.trim(), 16) else {
-            break;
-        };
-        if n == 0 || rest.len() < n {
-            break;
-        }
-        out.push_str(&rest[..n]);
-        body = rest[n..].trim_start_matches("\r\n");
     }
     out
 }

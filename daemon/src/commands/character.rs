@@ -16,7 +16,7 @@ use audio2rig_core::nets::TrainConfig;
 use audio2rig_core::{Error, Result};
 use serde::Serialize;
 
-use crate::takes;
+use crate::show::takes;
 
 #[derive(Debug, clap::Args)]
 pub struct CharacterArgs {
@@ -315,7 +315,7 @@ pub fn table(r: &CheckReport) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::layout::{Layout, PublishRequest, write_publish};
+    use crate::show::layout::{Layout, PublishRequest, write_publish};
     use audio2rig_core::synthetic;
 
     fn show(root: &Path) -> PathBuf {

@@ -23,10 +23,10 @@ use tokio::sync::broadcast;
 use tokio::time::Instant;
 use tracing::{Instrument, info, info_span, warn};
 
-use crate::daemon::{Event, Handle};
-use crate::engine::{self, TrainRequest};
-use crate::metrics::inc;
-use crate::takes::{self, Found};
+use crate::service::daemon::{Event, Handle};
+use crate::service::engine::{self, TrainRequest};
+use crate::service::prometheus::inc;
+use crate::show::takes::{self, Found};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -179,8 +179,8 @@ async fn rerun_if_dead(h: &Handle, id: audio2rig_jobs::JobId, character: &str) {
 /// A training of `character` died: remembered for `status` and the waiting drops' error files.
 pub async fn training_failed(h: &Handle, character: &str, message: String) {
     h.record_error("train", None, format!("{character}: {message}"));
-    crate::daemon::lock(&h.training_failures).insert(character.to_string(), message);
-    crate::drops::refresh_waiting(h, character).await;
+    crate::service::daemon::lock(&h.training_failures).insert(character.to_string(), message);
+    crate::service::drops::refresh_waiting(h, character).await;
 }
 
 /// A training job a stopped daemon was running on its last attempt (found at startup).
@@ -340,7 +340,7 @@ impl Handler for TrainHandler {
                     training_failed(&h, &character, e.message.clone()).await;
                 }
                 Ok(_) => {
-                    crate::daemon::lock(&h.training_failures).remove(&character);
+                    crate::service::daemon::lock(&h.training_failures).remove(&character);
                 }
                 Err(_) => {}
             }
@@ -396,11 +396,11 @@ async fn train(h: Handle, ctx: JobContext, p: TrainPayload) -> Result<serde_json
                 // Recorded by the watcher, read where this (training) host mounts it.
                 let dir = paths.to_local(std::path::Path::new(&s.path));
                 let marker = dir.join("publish.json");
-                let loaded = crate::confine::check_inside(&roots, &marker)
+                let loaded = crate::service::confine::check_inside(&roots, &marker)
                     .map_err(|e| audio2rig_core::Error::Invalid(e.to_string()))
                     .and_then(|()| audio2rig_core::formats::publish::read(&marker))
                     .and_then(|publish| {
-                        crate::confine::check_publish(&roots, &dir, &publish)
+                        crate::service::confine::check_publish(&roots, &dir, &publish)
                             .map_err(|e| audio2rig_core::Error::Invalid(e.to_string()))?;
                         takes::load(&Found { dir, publish })
                     })

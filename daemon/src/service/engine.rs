@@ -16,7 +16,7 @@ use audio2rig_core::audio::Audio;
 use audio2rig_core::character::Character;
 use audio2rig_core::dataset::Take;
 use audio2rig_core::device::DeviceChoice;
-use audio2rig_core::formats::keys::{KeyFile, ModelRef};
+use audio2rig_core::formats::keys::{AudioRef, KeyFile, ModelRef};
 use audio2rig_core::formats::settings::Settings;
 use audio2rig_core::infer::{InferOptions, Model as Nets};
 use audio2rig_core::nets::config::Schedule;
@@ -314,13 +314,46 @@ pub fn infer(model: &Model, req: &InferRequest<'_>) -> Result<KeyFile> {
     };
     // A panic in another inference leaves the networks as they were: the poison is ignored.
     let nets = model.nets.lock().unwrap_or_else(|e| e.into_inner());
-    Ok(crate::infer::key_file(
+    Ok(key_file(
         &nets,
         &req.audio.samples,
         req.audio_sha256.to_string(),
         req.model.clone(),
         &opts,
     )?)
+}
+
+/// Keys for 16 kHz mono `audio` with a loaded model, as a validated key file that names the
+/// audio by `audio_sha256` and the model by `model_ref` (the CLI: the bundle's id and version;
+/// the daemon: its model store's). Used by `audio2rig infer` and the daemon alike.
+pub fn key_file(
+    model: &Nets,
+    audio: &[f32],
+    audio_sha256: String,
+    model_ref: ModelRef,
+    opts: &InferOptions,
+) -> audio2rig_core::Result<KeyFile> {
+    let channels = model.infer(audio, opts)?;
+    let n = opts.frames.unwrap_or_else(|| model.frames_for(audio.len()));
+    let h = &model.header;
+    let keys = KeyFile {
+        fps: h.fps,
+        start_frame: opts.start_frame,
+        end_frame: opts.start_frame + n as i64 - 1,
+        character: h.character.name.clone(),
+        model: model_ref,
+        audio: AudioRef {
+            sha256: audio_sha256,
+        },
+        settings: opts.settings.clone(),
+        channels,
+        units: None,
+        curve_types: Default::default(),
+        emotions: h.character.emotions.clone(),
+        result_version: None,
+    };
+    keys.validate()?;
+    Ok(keys)
 }
 
 #[cfg(test)]

@@ -200,7 +200,7 @@ mod fixtures {
     }
 
     fn synthetic_character() -> String {
-        crate::demo::CHARACTER.to_string()
+        crate::commands::demo::CHARACTER.to_string()
     }
 
     const FILES: [&str; 6] = [

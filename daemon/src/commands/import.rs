@@ -10,7 +10,84 @@ use audio2rig_core::formats::anim::{Anim, AnimChannel};
 use audio2rig_core::formats::units::CurveType;
 use audio2rig_core::formats::{livelink, npy, publish};
 
-use crate::layout::{Layout, LayoutError, Patterns, PublishRequest, write_publish};
+use crate::show::layout::{Layout, LayoutError, Patterns, PublishRequest, write_publish};
+
+#[derive(Debug, clap::Subcommand)]
+pub enum ImportCommand {
+    /// FACEGOOD takes: `<take>.npy` (frames x channels) + `<take>.wav`, names in channel_names.npy.
+    Facegood {
+        /// Folder with the takes (or one .npy).
+        dir: PathBuf,
+        /// The show root the publish folders go under.
+        #[arg(long)]
+        root: PathBuf,
+        #[arg(long, default_value = "shirley")]
+        character: String,
+        #[arg(long, default_value = "facegood")]
+        seq: String,
+        #[arg(long, default_value_t = 30.0)]
+        fps: f64,
+        /// Import only these takes (file stems).
+        #[arg(long = "take")]
+        takes: Vec<String>,
+    },
+    /// Live Link Face CSVs (60 fps ARKit); the emotion label is the CSV's folder name.
+    Livelink {
+        dir: PathBuf,
+        #[arg(long)]
+        root: PathBuf,
+        #[arg(long, default_value = "livelink_actor")]
+        character: String,
+        #[arg(long, default_value = "livelink")]
+        seq: String,
+    },
+}
+
+/// `audio2rig import facegood|livelink`.
+pub fn run(command: ImportCommand) -> anyhow::Result<()> {
+    let written = match command {
+        ImportCommand::Facegood {
+            dir,
+            root,
+            character,
+            seq,
+            fps,
+            takes,
+        } => {
+            let opts = FacegoodOptions {
+                seq,
+                fps,
+                takes,
+                ..FacegoodOptions::default()
+            };
+            import_facegood(&dir, &root, &character, &opts)?
+        }
+        ImportCommand::Livelink {
+            dir,
+            root,
+            character,
+            seq,
+        } => {
+            let opts = LiveLinkOptions {
+                seq,
+                ..LiveLinkOptions::default()
+            };
+            import_livelink(&dir, &root, &character, &opts)?
+        }
+    };
+    report_imported(written);
+    Ok(())
+}
+
+fn report_imported(written: Vec<PathBuf>) {
+    for dir in &written {
+        println!("published {}", dir.display());
+    }
+    println!(
+        "{} publish version(s) written (takes already published are skipped)",
+        written.len()
+    );
+}
 
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
@@ -398,7 +475,7 @@ fn all_unitless(mut anim: Anim) -> Anim {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::layout::{ANIM_FILE, AUDIO_FILE, PUBLISH_FILE};
+    use crate::show::layout::{ANIM_FILE, AUDIO_FILE, PUBLISH_FILE};
     use audio2rig_core::formats::anim;
 
     fn shared_data(sub: &str) -> Option<PathBuf> {

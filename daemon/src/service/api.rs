@@ -39,10 +39,10 @@ use base64::Engine as _;
 use serde::Deserialize;
 use tracing::{info, warn};
 
-use crate::confine::{self, ConfineError};
-use crate::daemon::Handle;
-use crate::engine::{self, InferRequest};
-use crate::metrics::inc;
+use crate::service::confine::{self, ConfineError};
+use crate::service::daemon::Handle;
+use crate::service::engine::{self, InferRequest};
+use crate::service::prometheus::inc;
 
 /// The largest request body (a WAV, or a JSON request with the WAV in base64).
 pub const MAX_BODY: usize = 256 * 1024 * 1024;
@@ -328,7 +328,7 @@ async fn health() -> impl IntoResponse {
 }
 
 async fn status(State(h): State<Handle>) -> Result<Response, ApiError> {
-    let report = crate::status::of_daemon(&h)
+    let report = crate::service::status::of_daemon(&h)
         .await
         .map_err(|e| ApiError(StatusCode::SERVICE_UNAVAILABLE, e.to_string()))?;
     Ok(axum::Json(report).into_response())
@@ -407,7 +407,7 @@ fn shot_results(
             let path = dir.path().join(&file);
             if let Some(name) = file.strip_suffix(".keys.json") {
                 // `<name>.vNNN.keys.json` are the older versions of `<name>.keys.json`.
-                if crate::layout::split_result_version(name).is_some() {
+                if crate::show::layout::split_result_version(name).is_some() {
                     continue;
                 }
                 let summary = dir
@@ -686,7 +686,7 @@ async fn metrics(State(h): State<Handle>) -> Response {
     use std::fmt::Write as _;
     let mut out = String::new();
     h.metrics.render(&mut out);
-    if let Ok(report) = crate::status::of_daemon(&h).await {
+    if let Ok(report) = crate::service::status::of_daemon(&h).await {
         let _ = writeln!(
             out,
             "# HELP audio2rig_queue_jobs Jobs waiting or running, by kind and state.\n# TYPE audio2rig_queue_jobs gauge"

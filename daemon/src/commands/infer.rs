@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use audio2rig_core::audio::load_wav;
-use audio2rig_core::formats::keys::{self, AudioRef, KeyFile, ModelRef};
+use audio2rig_core::formats::keys::{self, KeyFile, ModelRef};
 use audio2rig_core::formats::settings::{
     self, EmotionKey, EmotionSpec, Filters, Settings, TangentFilter, ValueFilter,
 };
@@ -14,6 +14,8 @@ use audio2rig_core::formats::{maya_anim, sha256_file};
 use audio2rig_core::infer::{InferOptions, Keying, Model};
 use audio2rig_core::nets::Bundle;
 use audio2rig_core::{Error, Result};
+
+use crate::service::engine;
 
 #[derive(Debug, clap::Args)]
 pub struct InferArgs {
@@ -206,46 +208,13 @@ pub fn infer_file(model: &Model, wav: &Path, opts: &InferOptions) -> Result<Infe
         version: h.version,
     };
     let started = Instant::now();
-    let keys = key_file(model, &audio.samples, sha256, model_ref, opts)?;
+    let keys = engine::key_file(model, &audio.samples, sha256, model_ref, opts)?;
     let compute_seconds = started.elapsed().as_secs_f64();
     Ok(Inferred {
         keys,
         audio_seconds: audio.duration_seconds(),
         compute_seconds,
     })
-}
-
-/// Keys for 16 kHz mono `audio` with a loaded model, as a validated key file that names the
-/// audio by `audio_sha256` and the model by `model_ref` (the CLI: the bundle's id and version;
-/// the daemon: its model store's). Used by `audio2rig infer` and the daemon alike.
-pub fn key_file(
-    model: &Model,
-    audio: &[f32],
-    audio_sha256: String,
-    model_ref: ModelRef,
-    opts: &InferOptions,
-) -> Result<KeyFile> {
-    let channels = model.infer(audio, opts)?;
-    let n = opts.frames.unwrap_or_else(|| model.frames_for(audio.len()));
-    let h = &model.header;
-    let keys = KeyFile {
-        fps: h.fps,
-        start_frame: opts.start_frame,
-        end_frame: opts.start_frame + n as i64 - 1,
-        character: h.character.name.clone(),
-        model: model_ref,
-        audio: AudioRef {
-            sha256: audio_sha256,
-        },
-        settings: opts.settings.clone(),
-        channels,
-        units: None,
-        curve_types: Default::default(),
-        emotions: h.character.emotions.clone(),
-        result_version: None,
-    };
-    keys.validate()?;
-    Ok(keys)
 }
 
 /// The sidecar (explicit, or `<wav stem>.json` beside the WAV) with the flags on top.

@@ -13,7 +13,7 @@ use audio2rig_core::curve;
 use audio2rig_core::formats::anim::{self, Anim, AnimChannel};
 use audio2rig_core::formats::{maya_anim, publish};
 
-use crate::layout::{Layout, PublishRequest, write_publish};
+use crate::show::layout::{Layout, PublishRequest, write_publish};
 
 #[derive(Debug, clap::Args)]
 pub struct PublishArgs {

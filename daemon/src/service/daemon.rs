@@ -28,15 +28,15 @@ use tokio::sync::{broadcast, mpsc};
 use tokio::task::JoinSet;
 use tracing::{error, info, warn};
 
-use crate::config::Config;
-use crate::drops::{self, DropMsg, InferHandler, died_with_the_daemon};
-use crate::engine;
-use crate::ingest::{self, IngestHandler, PublishMsg};
-use crate::layout::Layout;
-use crate::metrics::{Metrics, inc};
-use crate::scheduler::{self, TrainHandler};
-use crate::shutdown::Shutdown;
-use crate::watch::{self, Activity, FsEvent, FsWatcher, Target};
+use crate::service::config::Config;
+use crate::service::drops::{self, DropMsg, InferHandler, died_with_the_daemon};
+use crate::service::engine;
+use crate::service::ingest::{self, IngestHandler, PublishMsg};
+use crate::service::prometheus::{Metrics, inc};
+use crate::service::scheduler::{self, TrainHandler};
+use crate::service::shutdown::Shutdown;
+use crate::service::watch::{self, Activity, FsEvent, FsWatcher, Target};
+use crate::show::layout::Layout;
 
 /// What components tell each other.
 #[derive(Debug, Clone)]
@@ -459,7 +459,7 @@ impl Daemon {
             }
             info!(%address, "API listening");
             println!("audio2rig daemon: API on http://{address}");
-            tasks.spawn(crate::api::serve(handle.clone(), listener));
+            tasks.spawn(crate::service::api::serve(handle.clone(), listener));
         }
 
         let mut workers = JoinSet::new();
@@ -585,7 +585,7 @@ pub async fn run(config: Config, options: DaemonOptions) -> anyhow::Result<()> {
     let daemon = Daemon::start(config, options).await?;
     let handle = daemon.handle();
     tokio::select! {
-        signal = crate::shutdown::signal() => info!(signal, "shutting down"),
+        signal = crate::service::shutdown::signal() => info!(signal, "shutting down"),
         _ = handle.shutdown.wait() => info!("shutting down"),
     }
     daemon.stop().await;

@@ -17,10 +17,10 @@ use serde::{Deserialize, Serialize};
 use tokio::sync::{mpsc, oneshot};
 use tracing::{Instrument, debug, info, info_span};
 
-use crate::daemon::{Event, Handle};
-use crate::layout::PUBLISH_FILE;
-use crate::metrics::inc;
-use crate::takes::{self, Found};
+use crate::service::daemon::{Event, Handle};
+use crate::service::prometheus::inc;
+use crate::show::layout::PUBLISH_FILE;
+use crate::show::takes::{self, Found};
 
 /// What the router tells the publish intake.
 #[derive(Debug)]
@@ -179,7 +179,7 @@ impl Publishes {
         let check = p.clone();
         let roots = h.config.roots.clone();
         let verified = tokio::task::spawn_blocking(move || {
-            crate::confine::check_publish(&roots, &check_dir, &check)
+            crate::service::confine::check_publish(&roots, &check_dir, &check)
                 .map_err(|e| (true, e.to_string()))?;
             check
                 .verify_files(&check_dir)
@@ -274,7 +274,7 @@ impl Publishes {
         &mut self,
         root: usize,
         dir: &Path,
-        addr: &crate::layout::PublishAddress,
+        addr: &crate::show::layout::PublishAddress,
         reason: String,
     ) {
         let now = Instant::now();
@@ -299,7 +299,7 @@ impl Publishes {
     async fn record_invalid(
         &mut self,
         dir: &Path,
-        addr: &crate::layout::PublishAddress,
+        addr: &crate::show::layout::PublishAddress,
         files: &std::collections::BTreeMap<String, String>,
         reason: String,
     ) {
@@ -416,9 +416,9 @@ fn validate(
     character: Option<&audio2rig_core::character::Character>,
 ) -> Result<Option<String>, String> {
     let marker = dir.join(PUBLISH_FILE);
-    crate::confine::check_inside(roots, &marker).map_err(|e| e.to_string())?;
+    crate::service::confine::check_inside(roots, &marker).map_err(|e| e.to_string())?;
     let p = publish::read(&marker).map_err(|e| e.to_string())?;
-    crate::confine::check_publish(roots, dir, &p).map_err(|e| e.to_string())?;
+    crate::service::confine::check_publish(roots, dir, &p).map_err(|e| e.to_string())?;
     let Some(character) = character else {
         return Err(format!(
             "the character {:?} {NOT_CONFIGURED}; its shots are not trained on",

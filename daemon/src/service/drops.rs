@@ -18,7 +18,7 @@
 //! - A WAV still held open by its writer (inotify saw it written and not closed) does not count
 //!   until it is closed, or has held still for [`WRITER_PATIENCE`]: a slow writer that pauses
 //!   longer than the settle time gets one result, not one per pause.
-//! - Every file is read and written inside the roots ([`crate::confine`]); the key file, the
+//! - Every file is read and written inside the roots ([`crate::service::confine`]); the key file, the
 //!   `.anim` and the removal of an old error file are written as one unit.
 
 use std::collections::{HashMap, HashSet};
@@ -36,13 +36,13 @@ use serde::{Deserialize, Serialize};
 use tokio::sync::{broadcast, mpsc};
 use tracing::{Instrument, debug, info, info_span, warn};
 
-use crate::config::LimitsConfig;
-use crate::confine::{self, ConfineError, Dir};
-use crate::daemon::{Event, Handle, ModelError};
-use crate::engine::{self, InferRequest};
-use crate::layout::{self, PUBLISH_FILE, error_path, keys_path, maya_anim_path};
-use crate::metrics::inc;
-pub use crate::watch::Activity;
+use crate::service::config::LimitsConfig;
+use crate::service::confine::{self, ConfineError, Dir};
+use crate::service::daemon::{Event, Handle, ModelError};
+use crate::service::engine::{self, InferRequest};
+use crate::service::prometheus::inc;
+pub use crate::service::watch::Activity;
+use crate::show::layout::{self, PUBLISH_FILE, error_path, keys_path, maya_anim_path};
 
 /// A settings sidecar is small: anything larger is refused unread.
 pub const MAX_SIDECAR_BYTES: u64 = 1 << 20;
@@ -115,7 +115,7 @@ pub struct InferPayload {
 impl InferPayload {
     /// The payload with its paths as this host sees them: relative ones joined to the root,
     /// absolute ones (older payloads) as they are, both through the config's `[paths]`.
-    pub fn localized(mut self, paths: &crate::paths::PathMap) -> Result<Self, String> {
+    pub fn localized(mut self, paths: &crate::show::paths::PathMap) -> Result<Self, String> {
         let (Some(wav), Some(result_dir)) = (
             paths.resolve(&self.root, &self.wav),
             paths.resolve(&self.root, &self.result_dir),
@@ -267,7 +267,7 @@ impl Tracker {
         let Some(sig) = signature(&wav) else {
             // Gone (or not a file): forget it.
             self.pending.remove(&wav);
-            crate::daemon::lock(&self.handle.waiting).remove(&wav);
+            crate::service::daemon::lock(&self.handle.waiting).remove(&wav);
             return;
         };
         if matches!(activity, Activity::Other | Activity::Removed)
@@ -291,7 +291,7 @@ impl Tracker {
                     // Closed without a change since it was keyed.
                     return;
                 }
-                crate::daemon::lock(&self.handle.first_seen)
+                crate::service::daemon::lock(&self.handle.first_seen)
                     .entry(wav.clone())
                     .or_insert(now);
                 self.pending
@@ -310,7 +310,7 @@ impl Tracker {
     /// drop of the character is keyed again.
     fn model_activated(&mut self, character: &str, version: u32) {
         let h = self.handle.clone();
-        let mut again: Vec<PathBuf> = crate::daemon::lock(&h.waiting)
+        let mut again: Vec<PathBuf> = crate::service::daemon::lock(&h.waiting)
             .iter()
             .filter(|(_, c)| c.as_str() == character)
             .map(|(p, _)| p.clone())
@@ -471,12 +471,12 @@ impl Tracker {
         };
         let Some(active) = active else {
             inc(&h.metrics.drops_waiting);
-            crate::daemon::lock(&h.waiting).insert(wav.to_path_buf(), character.clone());
+            crate::service::daemon::lock(&h.waiting).insert(wav.to_path_buf(), character.clone());
             info!(wav = %wav.display(), %character, "drop waits for the first model");
             write_error(&h, &result_dir, &name, &waiting_report(&h, wav, &character)).await;
             return;
         };
-        crate::daemon::lock(&h.waiting).remove(wav);
+        crate::service::daemon::lock(&h.waiting).remove(wav);
         let rel = wav.strip_prefix(&layout.root).unwrap_or(wav);
         let key = format!(
             "{}:{}",
@@ -629,7 +629,7 @@ impl Tracker {
         };
         if !rerun {
             debug!(job = %id, wav = %wav.display(), "this WAV and settings were already keyed with this model");
-            crate::daemon::lock(&h.first_seen).remove(wav);
+            crate::service::daemon::lock(&h.first_seen).remove(wav);
             return;
         }
         match h.queue.rerun(id, None).await {
@@ -644,7 +644,7 @@ impl Tracker {
     async fn fail(&self, root: usize, wav: &Path, message: &str, help: &str) {
         let h = &self.handle;
         inc(&h.metrics.drop_errors);
-        crate::daemon::lock(&h.first_seen).remove(wav);
+        crate::service::daemon::lock(&h.first_seen).remove(wav);
         h.record_error("drop", Some(wav), message);
         let layout = &h.layouts[root];
         if let Some(addr) = layout.parse_drop_dir(wav) {
@@ -764,7 +764,7 @@ pub struct ErrorReport {
 /// The error file of a drop waiting for its character's first model: automatic, unless that
 /// character's training keeps failing, which it then says (with when it is tried again).
 fn waiting_report(h: &Handle, wav: &Path, character: &str) -> ErrorReport {
-    let failure = crate::daemon::lock(&h.training_failures)
+    let failure = crate::service::daemon::lock(&h.training_failures)
         .get(character)
         .cloned();
     let (message, help) = match failure {
@@ -858,7 +858,7 @@ pub async fn write_error(h: &Handle, result_dir: &Path, name: &str, report: &Err
         format: "audio2rig-error",
         version: 1,
         report,
-        at: crate::daemon::now_rfc3339(),
+        at: crate::service::daemon::now_rfc3339(),
     }) {
         Ok(b) => b,
         Err(e) => {
@@ -937,7 +937,7 @@ async fn run_infer(
         }) => {
             inc(&h.metrics.results_written);
             h.metrics.infer_seconds.observe(started.elapsed());
-            if let Some(seen) = crate::daemon::lock(&h.first_seen).remove(&p.wav) {
+            if let Some(seen) = crate::service::daemon::lock(&h.first_seen).remove(&p.wav) {
                 h.metrics.drop_latency.observe(seen.elapsed());
             }
             let out = keys_path(&p.result_dir, &p.name);
@@ -959,7 +959,7 @@ async fn run_infer(
     };
     if permanent || last_attempt {
         inc(&h.metrics.drop_errors);
-        crate::daemon::lock(&h.first_seen).remove(&p.wav);
+        crate::service::daemon::lock(&h.first_seen).remove(&p.wav);
         h.record_error("infer", Some(&p.wav), message.clone());
         write_error(
             &h,
@@ -1128,7 +1128,7 @@ fn infer_blocking(
     limits: &LimitsConfig,
     p: &InferPayload,
     character: &audio2rig_core::character::Character,
-    loaded: &crate::daemon::LoadedModel,
+    loaded: &crate::service::daemon::LoadedModel,
     maya: bool,
     reference: Option<&Reference>,
 ) -> Result<Done, Failure> {
@@ -1275,7 +1275,7 @@ fn next_version(dir: &Dir, name: &str, keys: &mut keys::KeyFile) -> u32 {
             keys.result_version = Some(v);
             let file = format!("{name}.v{v:03}.keys.json");
             let same = dir
-                .read(&file, crate::api::MAX_RESULT_BYTES, "a key file")
+                .read(&file, crate::service::api::MAX_RESULT_BYTES, "a key file")
                 .ok()
                 .and_then(|b| keys::from_slice(&b, dir.path().join(&file)).ok())
                 .is_some_and(|old| old == *keys);

@@ -11,7 +11,75 @@ use audio2rig_core::metrics::Scores;
 use audio2rig_core::{Error, Result};
 use serde::Serialize;
 
-use crate::takes;
+use crate::show::takes;
+
+#[derive(Debug, clap::Args)]
+pub struct EvalArgs {
+    /// Training publishes: version folders, or folders above them (the newest version of each
+    /// shot is used). The baselines are fit on these.
+    #[arg(long, required = true, num_args = 1..)]
+    pub train: Vec<PathBuf>,
+    /// The held-out publish (a version folder, or a folder with one publish under it).
+    #[arg(long)]
+    pub test: PathBuf,
+    /// The training take that chooses ridge's penalty (a substring of its name; default: the last).
+    #[arg(long)]
+    pub validation: Option<String>,
+    /// Key files (audio2rig-keys) to score.
+    #[arg(long = "pred", num_args = 1..)]
+    pub predictions: Vec<PathBuf>,
+    /// Character config (TOML) with the face parts; default parts when absent.
+    #[arg(long)]
+    pub character: Option<PathBuf>,
+    /// Folder for PNG plots of truth vs predictions.
+    #[arg(long)]
+    pub plots: Option<PathBuf>,
+    /// Trained baselines to add beside the mean pose and ridge: `gru`, the direct-regression
+    /// GRU (about 85 s of training on FACEGOOD's four takes).
+    #[arg(long = "baseline", value_enum)]
+    pub baselines: Vec<Baseline>,
+    /// Seed of the trained baselines.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Print the report as JSON instead of a table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// A trained baseline of `eval` and `cv`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Baseline {
+    /// Log-mel -> three convolutions -> a bidirectional GRU -> the channels (value and velocity
+    /// MSE, a fixed 400-step schedule).
+    Gru,
+}
+
+/// `audio2rig eval`: the report as a table, or JSON.
+pub fn run(args: EvalArgs, device: tch::Device) -> anyhow::Result<()> {
+    let report = evaluate(&EvalOptions {
+        train: args.train,
+        test: args.test,
+        validation: args.validation,
+        predictions: args.predictions,
+        character: args.character,
+        plots: args.plots,
+        baselines: BaselineSet {
+            gru: args.baselines.contains(&Baseline::Gru).then(|| {
+                audio2rig_core::baseline::GruConfig {
+                    seed: args.seed,
+                    ..Default::default()
+                }
+            }),
+            device,
+        },
+    })?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        print!("{}", table(&report));
+    }
+    Ok(())
+}
 
 /// What to evaluate.
 #[derive(Debug, Clone)]
@@ -43,7 +111,8 @@ pub struct EvalReport {
     pub plots: Vec<PathBuf>,
 }
 
-pub fn run(opts: &EvalOptions) -> Result<EvalReport> {
+/// Scores the key files of `opts` (see the module docs).
+pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
     let mut train = takes::load_all(&opts.train)?;
     let test = single(
         takes::load_all(std::slice::from_ref(&opts.test))?,

@@ -11,7 +11,7 @@ use audio2rig_core::character::Character;
 use audio2rig_jobs::{JobKind, Location};
 use serde::Deserialize;
 
-use crate::layout::{Layout, Patterns};
+use crate::show::layout::{Layout, Patterns};
 
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
@@ -63,7 +63,7 @@ pub struct Config {
     /// How often this daemon says it is alive and looks for models other hosts activated.
     pub heartbeat: Duration,
     /// Other hosts' paths as this host sees them (`[paths]`).
-    pub paths: crate::paths::PathMap,
+    pub paths: crate::show::paths::PathMap,
     /// Where new model bundles go: the database (default) or a folder on shared storage.
     pub bundles: audio2rig_jobs::BundleStore,
     pub watcher: Watcher,
@@ -436,7 +436,8 @@ impl Config {
         if heartbeat < Duration::from_millis(100) {
             return Err(invalid("heartbeat", "must be at least 100ms".into()));
         }
-        let paths = crate::paths::PathMap::new(&raw.paths).map_err(|m| invalid("paths", m))?;
+        let paths =
+            crate::show::paths::PathMap::new(&raw.paths).map_err(|m| invalid("paths", m))?;
         let bundles = match &raw.models.bundles {
             None => audio2rig_jobs::BundleStore::Database,
             Some(dir) => audio2rig_jobs::BundleStore::Folder(base.join(dir)),
@@ -898,7 +899,8 @@ mod tests {
             "name = \"shirley\"\nfps = 30.0\n",
         )
         .unwrap();
-        let text = include_str!("../config.example.toml").replace("/shows/arcadia/shots", "show");
+        let text =
+            include_str!("../../config.example.toml").replace("/shows/arcadia/shots", "show");
         let c = Config::from_toml(&text, &dir.path().join("daemon.toml")).unwrap();
         assert_eq!(c.characters.len(), 2);
         assert_eq!(c.characters["shirley"].fps, 30.0);

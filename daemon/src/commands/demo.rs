@@ -18,10 +18,55 @@ use audio2rig_core::nets::bundle::Bundle;
 use audio2rig_core::synthetic::{self, SAMPLE_RATE};
 use indicatif::{ProgressBar, ProgressStyle};
 
-use crate::config::Config;
-use crate::daemon::{Daemon, DaemonOptions, Handle};
-use crate::evaluate::{self, EvalOptions, EvalReport};
-use crate::layout::{Layout, PublishRequest, keys_path, maya_anim_path, write_publish};
+use crate::commands::eval::{self, EvalOptions, EvalReport};
+use crate::service::config::Config;
+use crate::service::daemon::{Daemon, DaemonOptions, Handle};
+use crate::show::layout::{Layout, PublishRequest, keys_path, maya_anim_path, write_publish};
+
+#[derive(Debug, clap::Args)]
+pub struct DemoArgs {
+    /// Where the synthetic show, results and plots go.
+    #[arg(long, default_value = "audio2rig-demo")]
+    pub out: PathBuf,
+    /// Tiny networks and short schedules (seconds instead of minutes; the tests use it).
+    #[arg(long)]
+    pub quick: bool,
+    /// No progress bars.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+/// `audio2rig demo`: runs it, then prints the scores and where the results are.
+pub fn run(args: DemoArgs, device: tch::Device) -> anyhow::Result<()> {
+    println!(
+        "audio2rig demo: a SYNTHETIC character (tone syllables, rule-made curves), not real data"
+    );
+    let outcome = run_demo(&DemoOptions {
+        out: args.out,
+        effort: if args.quick { "quick" } else { "full" },
+        progress: !args.quiet,
+        device: if device.is_cuda() {
+            audio2rig_core::device::DeviceChoice::Cuda
+        } else {
+            audio2rig_core::device::DeviceChoice::Cpu
+        },
+        ..Default::default()
+    })?;
+    println!(
+        "6. the key file scored on the held-out shot beside the baselines (the SYNTHETIC \
+         truth)\n"
+    );
+    print!("{}", eval::table(&outcome.report));
+    println!();
+    print!("{}", outcome.table);
+    println!(
+        "model: {}\nkeys for the held-out shot's audio: {} and {}",
+        outcome.model.display(),
+        outcome.keys.display(),
+        outcome.anim.display()
+    );
+    Ok(())
+}
 
 #[derive(Debug, Clone)]
 pub struct DemoOptions {
@@ -131,7 +176,7 @@ enabled = false
 }
 
 /// Runs the demo (see the module docs); prints what happens as it happens.
-pub fn run(opts: &DemoOptions) -> anyhow::Result<DemoOutcome> {
+pub fn run_demo(opts: &DemoOptions) -> anyhow::Result<DemoOutcome> {
     if opts.out.exists() {
         std::fs::remove_dir_all(&opts.out)
             .with_context(|| format!("cannot clear {}", opts.out.display()))?;
@@ -178,7 +223,7 @@ pub fn run(opts: &DemoOptions) -> anyhow::Result<DemoOutcome> {
     let train: Vec<PathBuf> = (0..opts.shots)
         .map(|i| root.join(SEQ).join(shot_name(i)))
         .collect();
-    let report = evaluate::run(&EvalOptions {
+    let report = eval::evaluate(&EvalOptions {
         train,
         test,
         validation: None,
@@ -223,11 +268,11 @@ async fn drive(
         if waited.elapsed() > deadline {
             anyhow::bail!("no model after {} s", deadline.as_secs());
         }
-        let status = crate::status::of_daemon(h).await?;
+        let status = crate::service::status::of_daemon(h).await?;
         waiting.set_message(format!(
             "waiting for the first model ({:.0} s): {}",
             waited.elapsed().as_secs_f64(),
-            one_line(&crate::status::render(&status))
+            one_line(&crate::service::status::render(&status))
         ));
         tokio::time::sleep(Duration::from_millis(500)).await;
     };
@@ -242,7 +287,7 @@ async fn drive(
     let model = opts.out.join(format!("{CHARACTER}.a2r"));
     std::fs::write(&model, &stored.bytes)?;
     let bundle = Bundle::from_bytes(&stored.bytes)?;
-    println!("{}", crate::train::summary(&bundle));
+    println!("{}", crate::commands::train::summary(&bundle));
 
     // The held-out shot: its WAV dropped (with a sidecar saying where the sound starts).
     let held = synthetic::shot(100 + opts.shots as u64, seconds, FPS, START_FRAME, 0.0);
@@ -296,7 +341,7 @@ async fn drive(
         }
     }
     println!("   audio2rig status:");
-    let status = crate::status::render(&crate::status::of_daemon(h).await?);
+    let status = crate::service::status::render(&crate::service::status::of_daemon(h).await?);
     for line in status.lines() {
         println!("     {line}");
     }

@@ -15,8 +15,8 @@ use notify::RecursiveMode;
 use notify::event::{AccessKind, EventKind};
 use tokio::sync::mpsc;
 
-use crate::config::Watcher;
-use crate::layout::{Layout, PUBLISH_FILE};
+use crate::service::config::Watcher;
+use crate::show::layout::{Layout, PUBLISH_FILE};
 
 /// What the watcher reports.
 #[derive(Debug)]
@@ -313,16 +313,19 @@ pub fn scan_all(layouts: &[Layout], options: ScanOptions) -> Scan {
                 continue;
             };
             let wavs = wavs_in(&dir);
-            let out =
-                crate::confine::Dir::open(&roots, &layout.result_dir(&addr.seq, &addr.shot), false)
-                    .ok();
+            let out = crate::service::confine::Dir::open(
+                &roots,
+                &layout.result_dir(&addr.seq, &addr.shot),
+                false,
+            )
+            .ok();
             if options.sweep
                 && let Some(out) = &out
             {
                 scan.swept += out.sweep_temps();
             }
             for wav in &wavs {
-                let name = crate::drops::drop_name(wav);
+                let name = crate::service::drops::drop_name(wav);
                 let present = out.as_ref().is_some_and(|out| {
                     out.exists(&format!("{name}.error.json"))
                         || (out.exists(&format!("{name}.keys.json"))

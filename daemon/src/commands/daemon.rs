@@ -1,0 +1,51 @@
+//! `audio2rig daemon`: its config, the role override, and the daemon's own runtime.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use audio2rig_core::device::DeviceChoice;
+
+#[derive(Debug, clap::Args)]
+pub struct DaemonArgs {
+    /// The daemon's config (TOML; see daemon/config.example.toml).
+    #[arg(long)]
+    pub config: PathBuf,
+    /// What this daemon does (overrides the config's `role`): `watch` scans and enqueues (and
+    /// ingests), never training or inferring; `work` claims its `kinds`; `all` (default) both.
+    #[arg(long, value_enum)]
+    pub role: Option<crate::service::config::Role>,
+}
+
+/// Runs the daemon until a signal stops it (docs/daemon.md).
+pub fn run(args: &DaemonArgs, device: DeviceChoice) -> ExitCode {
+    let (config, role) = (&args.config, args.role);
+    let local_offset = time::UtcOffset::current_local_offset().unwrap_or(time::UtcOffset::UTC);
+    let result = (|| -> anyhow::Result<()> {
+        device.resolve()?;
+        let mut config = crate::service::config::Config::load(config)?;
+        if let Some(role) = role {
+            config = config.with_role(role)?;
+        }
+        let rt = tokio::runtime::Builder::new_multi_thread()
+            .enable_all()
+            .thread_name("audio2rig-daemon")
+            .build()?;
+        let result = rt.block_on(crate::service::daemon::run(
+            config,
+            crate::service::daemon::DaemonOptions {
+                local_offset,
+                device,
+            },
+        ));
+        // Training abandoned at shutdown runs on a blocking thread: do not wait for it.
+        rt.shutdown_timeout(std::time::Duration::from_secs(1));
+        result
+    })();
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(err) => {
+            eprintln!("error: {err:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
