@@ -32,7 +32,7 @@ pub fn run(args: &DaemonArgs, device: DeviceChoice) -> ExitCode {
             .build()?;
         let result = rt.block_on(crate::service::daemon::run(
             config,
-            crate::service::daemon::DaemonOptions {
+            crate::service::state::DaemonOptions {
                 local_offset,
                 device,
             },

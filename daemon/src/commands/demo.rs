@@ -20,7 +20,8 @@ use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::commands::eval::{self, EvalOptions, EvalReport};
 use crate::service::config::Config;
-use crate::service::daemon::{Daemon, DaemonOptions, Handle};
+use crate::service::daemon::Daemon;
+use crate::service::state::{DaemonOptions, Handle};
 use crate::show::layout::{Layout, PublishRequest, keys_path, maya_anim_path, write_publish};
 
 #[derive(Debug, clap::Args)]

@@ -40,9 +40,10 @@ use serde::Deserialize;
 use tracing::{info, warn};
 
 use crate::service::confine::{self, ConfineError};
-use crate::service::daemon::Handle;
 use crate::service::engine::{self, InferRequest};
 use crate::service::prometheus::inc;
+use crate::service::state::Handle;
+use crate::show::character;
 
 /// The largest request body (a WAV, or a JSON request with the WAV in base64).
 pub const MAX_BODY: usize = 256 * 1024 * 1024;
@@ -647,39 +648,43 @@ async fn preview_inner(
     Ok(([(header::CONTENT_TYPE, "application/json")], keys).into_response())
 }
 
-/// The character of a WAV inside a shot: that shot's only published character, else the default.
+/// The character of a WAV (inside a shot, when `place` is): the shared resolver's
+/// [`character::Rules::PREVIEW`].
 fn guess_character(h: &Handle, place: Option<&(usize, PathBuf)>) -> Result<String, ApiError> {
-    if let Some((root, path)) = place {
+    let shot = place.and_then(|(root, path)| {
         let layout = &h.layouts[*root];
-        let shot = layout
+        layout
             .parse_drop_dir(path)
             .map(|a| (a.seq, a.shot))
-            .or_else(|| layout.parse_publish_dir(path).map(|a| (a.seq, a.shot)));
-        if let Some((seq, shot)) = shot {
-            let published: Vec<String> = h
-                .shot_characters(*root, &seq, &shot)
-                .into_iter()
-                .filter(|c| h.character(c).is_some())
-                .collect();
-            match published.as_slice() {
-                [one] => return Ok(one.clone()),
-                [] => {}
-                many => {
-                    return Err(bad(format!(
-                        "ambiguous: shot {seq}/{shot} has {}; say which with \"character\"",
-                        many.join(" and ")
-                    )));
-                }
-            }
-        }
-    }
-    if let Some(d) = &h.config.default_character {
-        return Ok(d.clone());
-    }
-    match h.config.characters.keys().collect::<Vec<_>>().as_slice() {
-        [one] => Ok((*one).clone()),
-        _ => Err(bad("say which character with \"character\"")),
-    }
+            .or_else(|| layout.parse_publish_dir(path).map(|a| (a.seq, a.shot)))
+            .map(|(seq, shot)| {
+                let published = h.shot_characters(*root, &seq, &shot);
+                (seq, shot, published)
+            })
+    });
+    let clues = character::Clues {
+        named: None,
+        shot: shot
+            .as_ref()
+            .map(|(seq, shot, published)| (seq.as_str(), shot.as_str(), published.clone())),
+    };
+    character::resolve(
+        &clues,
+        &h.config.characters,
+        h.config.default_character.as_deref(),
+        character::Rules::PREVIEW,
+    )
+    .map_err(|why| match why {
+        character::Unresolved::Ambiguous {
+            seq,
+            shot,
+            characters,
+        } => bad(format!(
+            "ambiguous: shot {seq}/{shot} has {}; say which with \"character\"",
+            characters.join(" and ")
+        )),
+        _ => bad("say which character with \"character\""),
+    })
 }
 
 async fn metrics(State(h): State<Handle>) -> Response {

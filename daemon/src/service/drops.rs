@@ -38,10 +38,11 @@ use tracing::{Instrument, debug, info, info_span, warn};
 
 use crate::service::config::LimitsConfig;
 use crate::service::confine::{self, ConfineError, Dir};
-use crate::service::daemon::{Event, Handle, ModelError};
 use crate::service::engine::{self, InferRequest};
 use crate::service::prometheus::inc;
+use crate::service::state::{Event, Handle, ModelError};
 pub use crate::service::watch::Activity;
+use crate::show::character;
 use crate::show::layout::{self, PUBLISH_FILE, error_path, keys_path, maya_anim_path};
 
 /// A settings sidecar is small: anything larger is refused unread.
@@ -267,7 +268,7 @@ impl Tracker {
         let Some(sig) = signature(&wav) else {
             // Gone (or not a file): forget it.
             self.pending.remove(&wav);
-            crate::service::daemon::lock(&self.handle.waiting).remove(&wav);
+            self.handle.drop_waits_no_more(&wav);
             return;
         };
         if matches!(activity, Activity::Other | Activity::Removed)
@@ -291,9 +292,7 @@ impl Tracker {
                     // Closed without a change since it was keyed.
                     return;
                 }
-                crate::service::daemon::lock(&self.handle.first_seen)
-                    .entry(wav.clone())
-                    .or_insert(now);
+                self.handle.drop_seen(&wav, now);
                 self.pending
                     .entry(wav)
                     .or_insert(Pending::new(root, sig, now))
@@ -310,11 +309,7 @@ impl Tracker {
     /// drop of the character is keyed again.
     fn model_activated(&mut self, character: &str, version: u32) {
         let h = self.handle.clone();
-        let mut again: Vec<PathBuf> = crate::service::daemon::lock(&h.waiting)
-            .iter()
-            .filter(|(_, c)| c.as_str() == character)
-            .map(|(p, _)| p.clone())
-            .collect();
+        let mut again: Vec<PathBuf> = h.drops_waiting_for(character);
         if h.config.results.regenerate_on_new_model {
             again.extend(self.known.keys().cloned());
         }
@@ -471,12 +466,12 @@ impl Tracker {
         };
         let Some(active) = active else {
             inc(&h.metrics.drops_waiting);
-            crate::service::daemon::lock(&h.waiting).insert(wav.to_path_buf(), character.clone());
+            h.drop_waits(wav, &character);
             info!(wav = %wav.display(), %character, "drop waits for the first model");
             write_error(&h, &result_dir, &name, &waiting_report(&h, wav, &character)).await;
             return;
         };
-        crate::service::daemon::lock(&h.waiting).remove(wav);
+        h.drop_waits_no_more(wav);
         let rel = wav.strip_prefix(&layout.root).unwrap_or(wav);
         let key = format!(
             "{}:{}",
@@ -529,68 +524,17 @@ impl Tracker {
         settings: &Settings,
     ) -> Result<String, (String, String)> {
         let h = &self.handle;
-        let configured: Vec<&str> = h.config.characters.keys().map(String::as_str).collect();
-        if let Some(c) = &settings.character {
-            if h.character(c).is_some() {
-                return Ok(c.clone());
-            }
-            return Err((
-                format!(
-                    "the sidecar names the character {c:?}, which the daemon has no config for"
-                ),
-                format!(
-                    "Use one of the configured characters ({}) in the sidecar's \"character\", or \
-                     ask for {c:?} to be added to the daemon's config.",
-                    configured.join(", ")
-                ),
-            ));
-        }
-        let published = h.shot_characters(root, seq, shot);
-        let candidates: Vec<&String> = published.iter().collect();
-        match candidates.as_slice() {
-            [one] if h.character(one).is_some() => Ok((*one).clone()),
-            [one] => Err((
-                format!(
-                    "shot {seq}/{shot} has published animation of {one} only, and the daemon has \
-                     no config for {one}"
-                ),
-                format!(
-                    "Name a configured character ({}) in a sidecar <name>.json beside the WAV, or \
-                     ask for {one} to be added to the daemon's config.",
-                    configured.join(", ")
-                ),
-            )),
-            [] => match &h.config.default_character {
-                Some(d) => Ok(d.clone()),
-                None => Err((
-                    format!(
-                        "no character to key for: shot {seq}/{shot} has no published character, \
-                         the sidecar names none and no default_character is configured"
-                    ),
-                    format!(
-                        "Add a sidecar <name>.json beside the WAV: {{\"format\": \
-                         \"audio2rig-settings\", \"version\": 1, \"character\": \"...\"}} with one \
-                         of: {}.",
-                        configured.join(", ")
-                    ),
-                )),
-            },
-            many => Err((
-                format!(
-                    "ambiguous: shot {seq}/{shot} has published animation of {}, so the daemon \
-                     will not guess which one speaks",
-                    many.iter()
-                        .map(|s| s.as_str())
-                        .collect::<Vec<_>>()
-                        .join(" and ")
-                ),
-                format!(
-                    "Add a sidecar <name>.json beside the WAV naming the character: \
-                     {{\"format\": \"audio2rig-settings\", \"version\": 1, \"character\": \"{}\"}}.",
-                    many[0]
-                ),
-            )),
-        }
+        let clues = character::Clues {
+            named: settings.character.as_deref(),
+            shot: Some((seq, shot, h.shot_characters(root, seq, shot))),
+        };
+        character::resolve(
+            &clues,
+            &h.config.characters,
+            h.config.default_character.as_deref(),
+            character::Rules::DROPS,
+        )
+        .map_err(|why| unresolved_report(h, seq, shot, why))
     }
 
     /// The drop's job exists already: the same WAV and settings were keyed with this model. The
@@ -629,7 +573,7 @@ impl Tracker {
         };
         if !rerun {
             debug!(job = %id, wav = %wav.display(), "this WAV and settings were already keyed with this model");
-            crate::service::daemon::lock(&h.first_seen).remove(wav);
+            h.drop_done(wav);
             return;
         }
         match h.queue.rerun(id, None).await {
@@ -644,7 +588,7 @@ impl Tracker {
     async fn fail(&self, root: usize, wav: &Path, message: &str, help: &str) {
         let h = &self.handle;
         inc(&h.metrics.drop_errors);
-        crate::service::daemon::lock(&h.first_seen).remove(wav);
+        h.drop_done(wav);
         h.record_error("drop", Some(wav), message);
         let layout = &h.layouts[root];
         if let Some(addr) = layout.parse_drop_dir(wav) {
@@ -662,6 +606,58 @@ impl Tracker {
             )
             .await;
         }
+    }
+}
+
+/// The error file's message and help for a drop without a character.
+fn unresolved_report(
+    h: &Handle,
+    seq: &str,
+    shot: &str,
+    why: character::Unresolved,
+) -> (String, String) {
+    let configured: Vec<&str> = h.config.characters.keys().map(String::as_str).collect();
+    let configured = configured.join(", ");
+    match why {
+        character::Unresolved::NamedUnconfigured(c) => (
+            format!("the sidecar names the character {c:?}, which the daemon has no config for"),
+            format!(
+                "Use one of the configured characters ({configured}) in the sidecar's \"character\", \
+                 or ask for {c:?} to be added to the daemon's config."
+            ),
+        ),
+        character::Unresolved::PublishedUnconfigured { character: one, .. } => (
+            format!(
+                "shot {seq}/{shot} has published animation of {one} only, and the daemon has no \
+                 config for {one}"
+            ),
+            format!(
+                "Name a configured character ({configured}) in a sidecar <name>.json beside the \
+                 WAV, or ask for {one} to be added to the daemon's config."
+            ),
+        ),
+        character::Unresolved::Nothing { .. } => (
+            format!(
+                "no character to key for: shot {seq}/{shot} has no published character, the \
+                 sidecar names none and no default_character is configured"
+            ),
+            format!(
+                "Add a sidecar <name>.json beside the WAV: {{\"format\": \"audio2rig-settings\", \
+                 \"version\": 1, \"character\": \"...\"}} with one of: {configured}."
+            ),
+        ),
+        character::Unresolved::Ambiguous { characters, .. } => (
+            format!(
+                "ambiguous: shot {seq}/{shot} has published animation of {}, so the daemon will \
+                 not guess which one speaks",
+                characters.join(" and ")
+            ),
+            format!(
+                "Add a sidecar <name>.json beside the WAV naming the character: {{\"format\": \
+                 \"audio2rig-settings\", \"version\": 1, \"character\": \"{}\"}}.",
+                characters[0]
+            ),
+        ),
     }
 }
 
@@ -764,9 +760,7 @@ pub struct ErrorReport {
 /// The error file of a drop waiting for its character's first model: automatic, unless that
 /// character's training keeps failing, which it then says (with when it is tried again).
 fn waiting_report(h: &Handle, wav: &Path, character: &str) -> ErrorReport {
-    let failure = crate::service::daemon::lock(&h.training_failures)
-        .get(character)
-        .cloned();
+    let failure = h.training_failure(character);
     let (message, help) = match failure {
         None => (
             format!("no model for {character} is trained yet, so this WAV cannot be keyed now"),
@@ -858,7 +852,7 @@ pub async fn write_error(h: &Handle, result_dir: &Path, name: &str, report: &Err
         format: "audio2rig-error",
         version: 1,
         report,
-        at: crate::service::daemon::now_rfc3339(),
+        at: crate::service::state::now_rfc3339(),
     }) {
         Ok(b) => b,
         Err(e) => {
@@ -937,7 +931,7 @@ async fn run_infer(
         }) => {
             inc(&h.metrics.results_written);
             h.metrics.infer_seconds.observe(started.elapsed());
-            if let Some(seen) = crate::service::daemon::lock(&h.first_seen).remove(&p.wav) {
+            if let Some(seen) = h.drop_done(&p.wav) {
                 h.metrics.drop_latency.observe(seen.elapsed());
             }
             let out = keys_path(&p.result_dir, &p.name);
@@ -959,7 +953,7 @@ async fn run_infer(
     };
     if permanent || last_attempt {
         inc(&h.metrics.drop_errors);
-        crate::service::daemon::lock(&h.first_seen).remove(&p.wav);
+        h.drop_done(&p.wav);
         h.record_error("infer", Some(&p.wav), message.clone());
         write_error(
             &h,
@@ -1128,7 +1122,7 @@ fn infer_blocking(
     limits: &LimitsConfig,
     p: &InferPayload,
     character: &audio2rig_core::character::Character,
-    loaded: &crate::service::daemon::LoadedModel,
+    loaded: &crate::service::state::LoadedModel,
     maya: bool,
     reference: Option<&Reference>,
 ) -> Result<Done, Failure> {

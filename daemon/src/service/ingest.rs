@@ -17,8 +17,8 @@ use serde::{Deserialize, Serialize};
 use tokio::sync::{mpsc, oneshot};
 use tracing::{Instrument, debug, info, info_span};
 
-use crate::service::daemon::{Event, Handle};
 use crate::service::prometheus::inc;
+use crate::service::state::{Event, Handle};
 use crate::show::layout::PUBLISH_FILE;
 use crate::show::takes::{self, Found};
 

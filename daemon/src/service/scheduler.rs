@@ -23,9 +23,9 @@ use tokio::sync::broadcast;
 use tokio::time::Instant;
 use tracing::{Instrument, info, info_span, warn};
 
-use crate::service::daemon::{Event, Handle};
 use crate::service::engine::{self, TrainRequest};
 use crate::service::prometheus::inc;
+use crate::service::state::{Event, Handle};
 use crate::show::takes::{self, Found};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -179,7 +179,7 @@ async fn rerun_if_dead(h: &Handle, id: audio2rig_jobs::JobId, character: &str) {
 /// A training of `character` died: remembered for `status` and the waiting drops' error files.
 pub async fn training_failed(h: &Handle, character: &str, message: String) {
     h.record_error("train", None, format!("{character}: {message}"));
-    crate::service::daemon::lock(&h.training_failures).insert(character.to_string(), message);
+    h.set_training_failure(character, message);
     crate::service::drops::refresh_waiting(h, character).await;
 }
 
@@ -340,7 +340,7 @@ impl Handler for TrainHandler {
                     training_failed(&h, &character, e.message.clone()).await;
                 }
                 Ok(_) => {
-                    crate::service::daemon::lock(&h.training_failures).remove(&character);
+                    h.clear_training_failure(&character);
                 }
                 Err(_) => {}
             }

@@ -8,7 +8,7 @@ use std::time::Duration;
 use audio2rig_jobs::{Hosts, JobFilter, JobKind, JobState, ModelState, ModelStore, Queue, Shots};
 use serde::{Deserialize, Serialize};
 
-use crate::service::daemon::{Handle, RecentError};
+use crate::service::state::{Handle, RecentError};
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct StatusReport {
