@@ -6,7 +6,8 @@
 //!   newer build.
 //! - [`Queue`] is the job queue: idempotent enqueue, atomic claims with leases, fenced completion,
 //!   retries with backoff, `dead` jobs kept and re-queueable, cancellation.
-//! - [`Worker`] runs a [`Handler`] over the queue with heartbeats and graceful shutdown.
+//! - [`Worker`] runs a [`Handler`] over the queue with heartbeats and graceful shutdown; a
+//!   [`Task`] (a kind, its payload type, its handler) runs as one through [`Typed`].
 //! - [`ModelStore`] keeps every model version, verifies bundles on load, and gates promotion.
 //! - [`Shots`] records the published shot versions seen.
 //! - [`Hosts`] records the daemons sharing the database (role, kinds, heartbeat).
@@ -21,6 +22,7 @@ mod models;
 mod queue;
 mod retry_policy;
 mod shots;
+mod task;
 mod worker;
 
 pub use db::{
@@ -39,6 +41,7 @@ pub use models::{
 pub use queue::{CHANNEL, Enqueued, FailOutcome, JobFilter, Lease, Queue, QueueConfig};
 pub use retry_policy::{RetryPolicy, RetryPolicyBuilder};
 pub use shots::{NewShot, Shot, ShotChange, ShotStatus, Shots, content_sha256};
+pub use task::{Task, Typed};
 pub use worker::{Handler, JobContext, JobError, Worker, WorkerConfig};
 
 /// Re-exported so callers can build [`Worker::run`]'s shutdown token without depending on it.

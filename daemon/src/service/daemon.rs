@@ -18,17 +18,21 @@ use std::time::{Duration, SystemTime};
 
 use audio2rig_jobs::{
     Db, DbLock, DbOptions, GateConfig, Hosts, JobKind, JobState, ModelStore, NewHost, Queue,
-    QueueConfig, RetryPolicy, Shots, Worker, WorkerConfig,
+    QueueConfig, RetryPolicy, Shots,
 };
 use tokio::sync::mpsc;
 use tokio::task::JoinSet;
-use tracing::{error, info, warn};
+use tracing::{info, warn};
 
 use crate::service::config::Config;
-use crate::service::drops::{self, InferHandler, died_with_the_daemon};
-use crate::service::ingest::{self, IngestHandler};
+use crate::service::drops;
+use crate::service::ingest;
+use crate::service::jobs;
+use crate::service::jobs::infer::{InferJob, died_with_the_daemon};
+use crate::service::jobs::ingest::IngestJob;
+use crate::service::jobs::train::{TrainJob, training_died};
 use crate::service::router::Router;
-use crate::service::scheduler::{self, TrainHandler};
+use crate::service::scheduler;
 use crate::service::state::{DaemonOptions, Handle, Stores};
 use crate::service::watch::FsWatcher;
 
@@ -143,7 +147,7 @@ impl Daemon {
                     if job.kind == JobKind::INFER {
                         died_with_the_daemon(&handle, job).await;
                     } else if job.kind == JobKind::TRAIN {
-                        scheduler::training_died(&handle, job).await;
+                        training_died(&handle, job).await;
                     }
                 }
             }
@@ -213,46 +217,32 @@ impl Daemon {
         let mut workers = JoinSet::new();
         let shutdown = h.shutdown.token();
         let w = &h.config.workers;
-        let config = |slots: usize, kind: JobKind| WorkerConfig {
-            slots,
-            kinds: vec![kind],
-            // On PostgreSQL, LISTEN/NOTIFY wakes idle workers for new work; this finds retries.
-            poll_interval: Duration::from_secs(2),
-            owner: Some(h.host_id.clone()),
-        };
-        let mut spawn =
-            |name: &'static str, run: tokio::task::JoinHandle<audio2rig_jobs::Result<()>>| {
-                workers.spawn(async move {
-                    match run.await {
-                        Ok(Ok(())) => {}
-                        Ok(Err(e)) => error!(worker = name, "worker stopped: {e}"),
-                        Err(e) => error!(worker = name, "worker failed: {e}"),
-                    }
-                });
-            };
         if h.config.claims(&JobKind::INFER) {
-            let infer = Worker::new(
-                h.queue.clone(),
-                InferHandler::new(handle.clone()),
-                config(w.infer, JobKind::INFER),
+            jobs::spawn_worker(
+                h,
+                &mut workers,
+                InferJob(handle.clone()),
+                w.infer,
+                shutdown.clone(),
             );
-            spawn("infer", tokio::spawn(infer.run(shutdown.clone())));
         }
         if h.config.claims(&JobKind::INGEST) {
-            let ingest_worker = Worker::new(
-                h.queue.clone(),
-                IngestHandler::new(handle.clone()),
-                config(w.ingest, JobKind::INGEST),
+            jobs::spawn_worker(
+                h,
+                &mut workers,
+                IngestJob(handle.clone()),
+                w.ingest,
+                shutdown.clone(),
             );
-            spawn("ingest", tokio::spawn(ingest_worker.run(shutdown.clone())));
         }
         if h.config.claims(&JobKind::TRAIN) && w.train > 0 {
-            let train = Worker::new(
-                h.queue.clone(),
-                TrainHandler::new(handle.clone()),
-                config(1, JobKind::TRAIN),
+            jobs::spawn_worker(
+                h,
+                &mut workers,
+                TrainJob(handle.clone()),
+                1,
+                shutdown.clone(),
             );
-            spawn("train", tokio::spawn(train.run(shutdown.clone())));
         }
 
         Ok(Daemon {

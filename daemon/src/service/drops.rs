@@ -26,24 +26,22 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant, UNIX_EPOCH};
 
 use audio2rig_core::audio::decode_wav_bytes_within;
-use audio2rig_core::formats::keys::ModelRef;
 use audio2rig_core::formats::settings::{self, Settings};
-use audio2rig_core::formats::{keys, maya_anim, sha256_bytes};
-use audio2rig_jobs::{
-    Handler, JobContext, JobError, JobFilter, JobKind, JobState, NewJob, infer_key,
-};
+use audio2rig_core::formats::sha256_bytes;
+use audio2rig_jobs::{JobFilter, JobKind, JobState, Task, infer_key};
 use serde::{Deserialize, Serialize};
 use tokio::sync::{broadcast, mpsc};
-use tracing::{Instrument, debug, info, info_span, warn};
+use tracing::{debug, info, warn};
 
 use crate::service::config::LimitsConfig;
 use crate::service::confine::{self, ConfineError, Dir};
-use crate::service::engine::{self, InferRequest};
+use crate::service::jobs::infer::{InferJob, InferPayload};
 use crate::service::prometheus::inc;
-use crate::service::state::{Event, Handle, ModelError};
+use crate::service::state::{Event, Handle};
+
 pub use crate::service::watch::Activity;
 use crate::show::character;
-use crate::show::layout::{self, PUBLISH_FILE, error_path, keys_path, maya_anim_path};
+use crate::show::layout::{self, error_path, keys_path, maya_anim_path};
 
 /// A settings sidecar is small: anything larger is refused unread.
 pub const MAX_SIDECAR_BYTES: u64 = 1 << 20;
@@ -91,47 +89,6 @@ fn signature(wav: &Path) -> Option<Sig> {
         mtime_ns,
         sidecar: stat(&layout::settings_path(wav)),
     })
-}
-
-/// An inference job's payload. `root` is the enqueuing host's root; `wav` and `result_dir` are
-/// relative to it (payloads of builds before several hosts have them absolute: both are read,
-/// see [`InferPayload::localized`]).
-#[derive(Debug, Clone, Serialize, Deserialize)]
-pub struct InferPayload {
-    pub wav: PathBuf,
-    pub root: PathBuf,
-    pub seq: String,
-    pub shot: String,
-    /// The WAV's file stem: results are `<name>.keys.json`, `<name>.anim`, `<name>.error.json`.
-    pub name: String,
-    pub result_dir: PathBuf,
-    pub character: String,
-    pub model_version: u32,
-    pub wav_sha256: String,
-    pub settings_sha256: String,
-    pub settings: Settings,
-    pub sig: Sig,
-}
-
-impl InferPayload {
-    /// The payload with its paths as this host sees them: relative ones joined to the root,
-    /// absolute ones (older payloads) as they are, both through the config's `[paths]`.
-    pub fn localized(mut self, paths: &crate::show::paths::PathMap) -> Result<Self, String> {
-        let (Some(wav), Some(result_dir)) = (
-            paths.resolve(&self.root, &self.wav),
-            paths.resolve(&self.root, &self.result_dir),
-        ) else {
-            return Err(format!(
-                "the job names a path outside its root ({} under {})",
-                self.wav.display(),
-                self.root.display()
-            ));
-        };
-        self.root = paths.to_local(&self.root);
-        self.wav = wav;
-        self.result_dir = result_dir;
-        Ok(self)
-    }
 }
 
 struct Pending {
@@ -496,8 +453,8 @@ impl Tracker {
             settings: read.settings,
             sig,
         };
-        let job = match serde_json::to_value(&payload) {
-            Ok(v) => NewJob::new(JobKind::INFER, v).idempotency_key(key),
+        let job = match InferJob::job(&payload) {
+            Ok(job) => job.idempotency_key(key),
             Err(e) => {
                 h.record_error("drop", Some(wav), format!("cannot encode the job: {e}"));
                 return;
@@ -661,13 +618,13 @@ fn unresolved_report(
     }
 }
 
-struct ReadOk {
+pub(crate) struct ReadOk {
     wav_sha256: String,
     settings: Settings,
     settings_sha256: String,
 }
 
-enum Read {
+pub(crate) enum Read {
     Ok(Box<ReadOk>),
     /// Size or mtime moved while reading.
     Changed,
@@ -677,10 +634,10 @@ enum Read {
     Refused(String, &'static str),
 }
 
-const HELP_INSIDE: &str = "The daemon reads only files inside its roots: copy the WAV (and its \
+pub(crate) const HELP_INSIDE: &str = "The daemon reads only files inside its roots: copy the WAV (and its \
                            .json) itself into in/, not a link to it, and drop it again.";
 
-fn refused(what: &str, e: ConfineError) -> Read {
+pub(crate) fn refused(what: &str, e: ConfineError) -> Read {
     let help = match e {
         ConfineError::TooLarge { .. } => {
             "Export a shorter WAV (or ask for the daemon's limits.wav_max_bytes to be raised) \
@@ -738,7 +695,7 @@ pub fn drop_name(wav: &Path) -> String {
         .unwrap_or_default()
 }
 
-fn file_name(wav: &Path) -> String {
+pub(crate) fn file_name(wav: &Path) -> String {
     wav.file_name()
         .map(|s| s.to_string_lossy().into_owned())
         .unwrap_or_default()
@@ -822,7 +779,7 @@ pub fn results_present(roots: &[PathBuf], result_dir: &Path, name: &str, maya: b
     dir.exists(&format!("{name}.keys.json")) && (!maya || dir.exists(&format!("{name}.anim")))
 }
 
-fn file_names(name: &str) -> (String, String, String) {
+pub(crate) fn file_names(name: &str) -> (String, String, String) {
     let file = |p: PathBuf| {
         p.file_name()
             .map(|n| n.to_string_lossy().into_owned())
@@ -878,405 +835,4 @@ pub async fn write_error(h: &Handle, result_dir: &Path, name: &str, report: &Err
             format!("cannot write the error file of {name}: {e}"),
         );
     }
-}
-
-/// Runs inference jobs: the key file and `.anim` written as one unit, or an error file.
-pub struct InferHandler {
-    handle: Handle,
-}
-
-impl InferHandler {
-    pub fn new(handle: Handle) -> Self {
-        InferHandler { handle }
-    }
-}
-
-impl Handler for InferHandler {
-    fn handle(
-        &self,
-        ctx: JobContext,
-    ) -> impl std::future::Future<Output = Result<serde_json::Value, JobError>> + Send {
-        let handle = self.handle.clone();
-        async move {
-            let p: InferPayload = ctx.payload()?;
-            let p = p
-                .localized(&handle.config.paths)
-                .map_err(JobError::permanent)?;
-            let span = info_span!(
-                "job",
-                id = %ctx.job.id,
-                kind = "infer",
-                shot = %format!("{}/{}", p.seq, p.shot),
-                character = %p.character,
-                wav = %p.name,
-            );
-            run_infer(handle, ctx, p).instrument(span).await
-        }
-    }
-}
-
-async fn run_infer(
-    h: Handle,
-    ctx: JobContext,
-    p: InferPayload,
-) -> Result<serde_json::Value, JobError> {
-    let started = Instant::now();
-    let last_attempt = ctx.attempt() >= ctx.job.max_attempts;
-    let outcome = infer_job(&h, &p).await;
-    let (message, help, permanent) = match outcome {
-        Ok(Done::Written {
-            channels,
-            keys,
-            version,
-        }) => {
-            inc(&h.metrics.results_written);
-            h.metrics.infer_seconds.observe(started.elapsed());
-            if let Some(seen) = h.drop_done(&p.wav) {
-                h.metrics.drop_latency.observe(seen.elapsed());
-            }
-            let out = keys_path(&p.result_dir, &p.name);
-            info!(path = %out.display(), version, channels, keys, ms = started.elapsed().as_millis() as u64, "key file written");
-            return Ok(serde_json::json!({
-                "keys": out,
-                "result_version": version,
-                "channels": channels,
-                "key_count": keys,
-                "model_version": p.model_version,
-            }));
-        }
-        Ok(Done::Skipped(why)) => {
-            info!(why, "skipped");
-            return Ok(serde_json::json!({ "skipped": why }));
-        }
-        Err(Failure::Permanent(message, help)) => (message, help, true),
-        Err(Failure::Retryable(message, help)) => (message, help, false),
-    };
-    if permanent || last_attempt {
-        inc(&h.metrics.drop_errors);
-        h.drop_done(&p.wav);
-        h.record_error("infer", Some(&p.wav), message.clone());
-        write_error(
-            &h,
-            &p.result_dir,
-            &p.name,
-            &ErrorReport {
-                message: message.clone(),
-                help: help.into(),
-                retry: "fix and drop again",
-                wav: file_name(&p.wav),
-                character: Some(p.character.clone()),
-            },
-        )
-        .await;
-    }
-    Err(if permanent {
-        JobError::permanent(message)
-    } else {
-        JobError::retryable(message)
-    })
-}
-
-/// The error file of an inference job that died with the daemon (it was running when the daemon
-/// was killed or crashed, as many times as it has attempts).
-pub async fn died_with_the_daemon(h: &Handle, job: &audio2rig_jobs::Job) {
-    let Some(p) = serde_json::from_value::<InferPayload>(job.payload.clone())
-        .ok()
-        .and_then(|p| p.localized(&h.config.paths).ok())
-    else {
-        return;
-    };
-    let message = format!(
-        "the daemon stopped {} time(s) while keying this WAV (killed, or crashed: out of memory, \
-         say), so it gave up on it",
-        job.attempts
-    );
-    h.record_error("infer", Some(&p.wav), message.clone());
-    write_error(
-        h,
-        &p.result_dir,
-        &p.name,
-        &ErrorReport {
-            message,
-            help: "Drop the WAV again (or touch it) to key it again; if it stops the daemon \
-                   every time, report it with this file and the WAV."
-                .into(),
-            retry: "fix and drop again",
-            wav: file_name(&p.wav),
-            character: Some(p.character.clone()),
-        },
-    )
-    .await;
-}
-
-const HELP_RETRY: &str = "The daemon tried several times; check that the out/ folder is writable \
-                          and the disk not full, then drop the WAV again (or touch it).";
-
-async fn infer_job(h: &Handle, p: &InferPayload) -> Result<Done, Failure> {
-    let Some(character) = h.character(&p.character).cloned() else {
-        return Err(Failure::Permanent(
-            format!("the character {} is no longer configured", p.character),
-            "Ask for the character to be added back to the daemon's config.",
-        ));
-    };
-    let loaded = match h.model(&p.character, Some(p.model_version)).await {
-        Ok(m) => m,
-        Err(ModelError::Store(e)) if matches!(e, audio2rig_jobs::Error::Sqlx(_)) => {
-            return Err(Failure::Retryable(e.to_string(), HELP_RETRY));
-        }
-        Err(e) => {
-            return Err(Failure::Permanent(
-                format!("model {} v{}: {e}", p.character, p.model_version),
-                "Drop the WAV again (or touch it) to key it with the active model.",
-            ));
-        }
-    };
-    let maya = h.config.results.maya_anim;
-    let roots = h.config.roots.clone();
-    let limits = h.config.limits.clone();
-    let reference = reference_publish(h, p).await;
-    let job = p.clone();
-    tokio::task::spawn_blocking(move || {
-        infer_blocking(
-            &roots,
-            &limits,
-            &job,
-            &character,
-            &loaded,
-            maya,
-            reference.as_ref(),
-        )
-    })
-    .await
-    .map_err(|e| Failure::Retryable(format!("inference task failed: {e}"), HELP_RETRY))?
-}
-
-enum Done {
-    Written {
-        channels: usize,
-        keys: usize,
-        version: u32,
-    },
-    Skipped(&'static str),
-}
-
-/// The publish a drop's key file takes its units, curve types and (for the same shot) sound
-/// offset from: the character's newest ingested publish of the drop's shot, else its newest
-/// ingested publish of any shot.
-struct Reference {
-    dir: PathBuf,
-    same_shot: bool,
-}
-
-async fn reference_publish(h: &Handle, p: &InferPayload) -> Option<Reference> {
-    let shots = match h
-        .shots
-        .list(
-            Some(&p.character),
-            Some(audio2rig_jobs::ShotStatus::Ingested),
-        )
-        .await
-    {
-        Ok(s) => s,
-        Err(e) => {
-            warn!("cannot list the publishes of {}: {e}", p.character);
-            return None;
-        }
-    };
-    let same = shots
-        .iter()
-        .filter(|s| s.seq == p.seq && s.shot == p.shot)
-        .max_by_key(|s| s.publish_version);
-    let newest = || shots.iter().max_by_key(|s| (s.updated_at, s.id));
-    let (shot, same_shot) = match same {
-        Some(s) => (s, true),
-        None => (newest()?, false),
-    };
-    Some(Reference {
-        dir: PathBuf::from(&shot.path),
-        same_shot,
-    })
-}
-
-enum Failure {
-    Permanent(String, &'static str),
-    Retryable(String, &'static str),
-}
-
-/// The reference publish's audio start frame and anim (units, curve types); a publish that
-/// cannot be read is logged and the key file goes without them.
-fn read_reference(reference: &Reference) -> Option<(f64, audio2rig_core::formats::anim::Anim)> {
-    let read = || -> audio2rig_core::Result<_> {
-        let publish = audio2rig_core::formats::publish::read(&reference.dir.join(PUBLISH_FILE))?;
-        let anim = audio2rig_core::formats::anim::read(&reference.dir.join(&publish.anim))?;
-        Ok((publish.audio_start_frame, anim))
-    };
-    read()
-        .map_err(|e| {
-            warn!(publish = %reference.dir.display(), "cannot read the reference publish: {e}");
-        })
-        .ok()
-}
-
-fn infer_blocking(
-    roots: &[PathBuf],
-    limits: &LimitsConfig,
-    p: &InferPayload,
-    character: &audio2rig_core::character::Character,
-    loaded: &crate::service::state::LoadedModel,
-    maya: bool,
-    reference: Option<&Reference>,
-) -> Result<Done, Failure> {
-    let bytes = match confine::read_file(roots, &p.wav, limits.wav_max_bytes, "a WAV") {
-        Ok(b) => b,
-        Err(e) if e.is_not_found() => {
-            return Ok(Done::Skipped("the WAV was removed before it was keyed"));
-        }
-        Err(e) if e.is_refusal() => {
-            return Err(Failure::Permanent(
-                format!("the WAV is refused: {e}"),
-                HELP_INSIDE,
-            ));
-        }
-        Err(e) => return Err(Failure::Retryable(e.to_string(), HELP_RETRY)),
-    };
-    if sha256_bytes(&bytes) != p.wav_sha256 {
-        // Its new content is a new drop, which the tracker enqueues.
-        return Ok(Done::Skipped("the WAV changed after it was enqueued"));
-    }
-    let audio = decode_wav_bytes_within(&bytes, &p.wav, limits.wav_max_seconds).map_err(|e| {
-        Failure::Permanent(
-            format!("the WAV cannot be read: {e}"),
-            "Export the WAV again and drop it again.",
-        )
-    })?;
-    // Units and curve types from the character's publishes; the sound offset from the sidecar,
-    // else from the shot's publish, else 0.
-    let published = reference.and_then(|r| Some((r.same_shot, read_reference(r)?)));
-    let shot_start = published
-        .as_ref()
-        .and_then(|(same_shot, (start, _))| same_shot.then_some(start.round() as i64));
-    let start_frame = p.settings.start_frame.or(shot_start).unwrap_or(0);
-    let mut keys = engine::infer(
-        &loaded.model,
-        &InferRequest {
-            character,
-            audio: &audio,
-            settings: &p.settings,
-            audio_sha256: &p.wav_sha256,
-            model: ModelRef {
-                id: loaded.id.clone(),
-                version: loaded.version,
-            },
-            start_frame,
-        },
-    )
-    .map_err(|e| match e {
-        engine::EngineError::Core(audio2rig_core::Error::Io { .. }) => {
-            Failure::Retryable(e.to_string(), HELP_RETRY)
-        }
-        _ => Failure::Permanent(
-            format!("inference failed: {e}"),
-            "Check the settings sidecar; if it persists, report it with this file.",
-        ),
-    })?;
-    if let Some((_, (_, anim))) = &published {
-        keys.describe_from(anim);
-    }
-    let invalid = |e: audio2rig_core::Error| {
-        Failure::Permanent(
-            format!("the keys cannot be written: {e}"),
-            "Report it with this file and the WAV.",
-        )
-    };
-    let write_failed =
-        |e: String| Failure::Retryable(format!("cannot write the results: {e}"), HELP_RETRY);
-    let dir = Dir::open(roots, &p.result_dir, true).map_err(|e| {
-        if e.is_refusal() {
-            Failure::Permanent(
-                format!("the out/ folder is refused: {e}"),
-                "The out/ folder (or a folder above it) leads outside the daemon's roots; make \
-                 it a real folder inside the show and drop the WAV again.",
-            )
-        } else {
-            write_failed(e.to_string())
-        }
-    })?;
-    let version = next_version(&dir, &p.name, &mut keys);
-    let keys_bytes = keys::to_vec(&keys).map_err(invalid)?;
-    let anim = if maya && !keys.channels.is_empty() {
-        let anim = maya_anim::MayaAnim::from_key_file(&keys, &maya_anim::WriteOptions::default())
-            .map_err(invalid)?;
-        Some(anim)
-    } else {
-        None
-    };
-    let (keys_name, anim_name, error_name) = file_names(&p.name);
-    let anim_text = anim
-        .as_ref()
-        .map(maya_anim::to_string)
-        .transpose()
-        .map_err(invalid)?;
-    let mel = anim
-        .as_ref()
-        .map(|a| maya_anim::selection_mel(a, &anim_name));
-    let name_of = |path: PathBuf| {
-        path.file_name()
-            .map(|n| n.to_string_lossy().into_owned())
-            .unwrap_or_default()
-    };
-    let here = Path::new("");
-    let keys_version = name_of(layout::keys_version_path(here, &p.name, version));
-    let anim_version = name_of(layout::maya_anim_version_path(here, &p.name, version));
-    let mel_name = name_of(layout::selection_mel_path(here, &p.name));
-    // The version first, then the .anim and its .mel, the key file (what tools look for) last:
-    // whoever sees it sees the whole result, written as one unit.
-    let mut files: Vec<(&str, &[u8])> = Vec::new();
-    if let Some(text) = &anim_text {
-        files.push((&anim_version, text.as_bytes()));
-    }
-    files.push((&keys_version, &keys_bytes));
-    if let (Some(text), Some(mel)) = (&anim_text, &mel) {
-        files.push((&anim_name, text.as_bytes()));
-        files.push((&mel_name, mel.as_bytes()));
-    }
-    files.push((&keys_name, &keys_bytes));
-    dir.write_unit(&files, &[&error_name])
-        .map_err(|e| write_failed(format!("{}: {e}", p.result_dir.display())))?;
-    Ok(Done::Written {
-        channels: keys.channels.len(),
-        keys: keys.channels.iter().map(|c| c.keys.len()).sum(),
-        version,
-    })
-}
-
-/// The version a drop's new result gets (recorded in `keys.result_version`): one past the newest
-/// `<name>.vNNN.keys.json` in the folder, or the newest itself when the result is the same (a job
-/// run again, at-least-once, adds no version). Earlier versions stay.
-fn next_version(dir: &Dir, name: &str, keys: &mut keys::KeyFile) -> u32 {
-    let newest = dir
-        .names()
-        .iter()
-        .filter_map(|file| {
-            let stem = file.strip_suffix(".keys.json")?;
-            match layout::split_result_version(stem) {
-                Some((n, v)) if n == name => Some(v),
-                _ => None,
-            }
-        })
-        .max();
-    let version = match newest {
-        Some(v) => {
-            keys.result_version = Some(v);
-            let file = format!("{name}.v{v:03}.keys.json");
-            let same = dir
-                .read(&file, crate::service::api::MAX_RESULT_BYTES, "a key file")
-                .ok()
-                .and_then(|b| keys::from_slice(&b, dir.path().join(&file)).ok())
-                .is_some_and(|old| old == *keys);
-            if same { v } else { v + 1 }
-        }
-        None => 1,
-    };
-    keys.result_version = Some(version);
-    version
 }

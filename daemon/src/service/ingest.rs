@@ -10,17 +10,14 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use audio2rig_core::formats::publish;
-use audio2rig_jobs::{
-    Handler, JobContext, JobError, JobKind, NewJob, NewShot, ShotChange, ShotStatus, content_sha256,
-};
-use serde::{Deserialize, Serialize};
+use audio2rig_jobs::{NewShot, ShotChange, ShotStatus, Task, content_sha256};
 use tokio::sync::{mpsc, oneshot};
-use tracing::{Instrument, debug, info, info_span};
+use tracing::{debug, info};
 
+use crate::service::jobs::ingest::{IngestJob, IngestPayload};
 use crate::service::prometheus::inc;
-use crate::service::state::{Event, Handle};
+use crate::service::state::Handle;
 use crate::show::layout::PUBLISH_FILE;
-use crate::show::takes::{self, Found};
 
 /// What the router tells the publish intake.
 #[derive(Debug)]
@@ -28,17 +25,6 @@ pub enum PublishMsg {
     Seen(usize, PathBuf),
     /// A full scan's version folders; the sender is told when they are all recorded.
     Scan(Vec<(usize, PathBuf)>, Option<oneshot::Sender<()>>),
-}
-
-/// An ingest job's payload.
-#[derive(Debug, Clone, Serialize, Deserialize)]
-pub struct IngestPayload {
-    pub path: PathBuf,
-    pub character: String,
-    pub seq: String,
-    pub shot: String,
-    pub publish_version: u32,
-    pub content_sha256: String,
 }
 
 struct Waiting {
@@ -58,7 +44,7 @@ pub struct Publishes {
 
 /// The reason an unconfigured character's publish is invalid (such shots are validated again
 /// once the character is configured).
-const NOT_CONFIGURED: &str = "is not in the daemon's config [characters]";
+pub(crate) const NOT_CONFIGURED: &str = "is not in the daemon's config [characters]";
 
 /// How long a publish whose files do not match its publish.json is re-checked before it is
 /// recorded as invalid.
@@ -251,11 +237,14 @@ impl Publishes {
             publish_version: p.publish_version,
             content_sha256: hash.clone(),
         };
-        let job = NewJob::new(
-            JobKind::INGEST,
-            serde_json::to_value(&payload).unwrap_or_default(),
-        )
-        .idempotency_key(format!(
+        let job = match IngestJob::job(&payload) {
+            Ok(job) => job,
+            Err(e) => {
+                h.record_error("publish", Some(&dir), format!("cannot encode the job: {e}"));
+                return;
+            }
+        };
+        let job = job.idempotency_key(format!(
             "ingest:{}:{hash}{}",
             dir.display(),
             if revalidate { ":configured" } else { "" }
@@ -329,152 +318,4 @@ impl Publishes {
         }
         h.record_error("publish", Some(dir), reason);
     }
-}
-
-/// Runs ingest jobs: validates a recorded publish version.
-pub struct IngestHandler {
-    handle: Handle,
-}
-
-impl IngestHandler {
-    pub fn new(handle: Handle) -> Self {
-        IngestHandler { handle }
-    }
-}
-
-impl Handler for IngestHandler {
-    fn handle(
-        &self,
-        ctx: JobContext,
-    ) -> impl std::future::Future<Output = Result<serde_json::Value, JobError>> + Send {
-        let h = self.handle.clone();
-        async move {
-            let p: IngestPayload = ctx.payload()?;
-            let span = info_span!(
-                "job",
-                id = %ctx.job.id,
-                kind = "ingest",
-                shot = %format!("{}/{}", p.seq, p.shot),
-                character = %p.character,
-                version = p.publish_version,
-            );
-            ingest(h, p).instrument(span).await
-        }
-    }
-}
-
-async fn ingest(h: Handle, p: IngestPayload) -> Result<serde_json::Value, JobError> {
-    let path_str = p.path.display().to_string();
-    let Some(shot) = h.shots.by_path(&path_str).await? else {
-        return Ok(serde_json::json!({"skipped": "no longer recorded"}));
-    };
-    if shot.content_sha256 != p.content_sha256 || shot.status != ShotStatus::Seen {
-        return Ok(serde_json::json!({"skipped": format!("now {}", shot.status.as_str())}));
-    }
-    let character = h.character(&p.character).cloned();
-    // The publish as this host mounts it (the watcher that recorded it may mount it elsewhere).
-    let dir = h.config.paths.to_local(&p.path);
-    let roots = h.config.roots.clone();
-    let verdict = tokio::task::spawn_blocking(move || validate(&roots, &dir, character.as_ref()))
-        .await
-        .map_err(|e| JobError::retryable(format!("validation task failed: {e}")))?;
-    // A newer version may have arrived meanwhile: do not resurrect a superseded one.
-    let current = h.shots.by_path(&path_str).await?;
-    if current
-        .as_ref()
-        .is_some_and(|s| s.status != ShotStatus::Seen)
-    {
-        return Ok(serde_json::json!({"skipped": "superseded while validating"}));
-    }
-    match verdict {
-        Ok(detail) => {
-            h.shots
-                .set_status(shot.id, ShotStatus::Ingested, detail.as_deref())
-                .await?;
-            inc(&h.metrics.shots_ingested);
-            info!(path = %path_str, detail = detail.as_deref().unwrap_or(""), "ingested");
-            h.publish(Event::DataChanged {
-                character: p.character.clone(),
-            });
-            Ok(serde_json::json!({"status": "ingested", "detail": detail}))
-        }
-        Err(reason) => {
-            h.shots
-                .set_status(shot.id, ShotStatus::Invalid, Some(&reason))
-                .await?;
-            inc(&h.metrics.shots_invalid);
-            h.record_error("publish", Some(&p.path), reason.clone());
-            Ok(serde_json::json!({"status": "invalid", "reason": reason}))
-        }
-    }
-}
-
-/// Ok(a note, if any) or Err(why the version cannot be trained on).
-fn validate(
-    roots: &[PathBuf],
-    dir: &Path,
-    character: Option<&audio2rig_core::character::Character>,
-) -> Result<Option<String>, String> {
-    let marker = dir.join(PUBLISH_FILE);
-    crate::service::confine::check_inside(roots, &marker).map_err(|e| e.to_string())?;
-    let p = publish::read(&marker).map_err(|e| e.to_string())?;
-    crate::service::confine::check_publish(roots, dir, &p).map_err(|e| e.to_string())?;
-    let Some(character) = character else {
-        return Err(format!(
-            "the character {:?} {NOT_CONFIGURED}; its shots are not trained on",
-            p.character
-        ));
-    };
-    // Hashes, the anim (NaNs, ranges), the audio, and the frame range against the audio.
-    let take = takes::load(&Found {
-        dir: dir.to_path_buf(),
-        publish: p,
-    })
-    .map_err(|e| e.to_string())?;
-    let (matched, unmatched): (Vec<&String>, Vec<&String>) = take
-        .channels
-        .iter()
-        .partition(|c| character.part_of(c).is_some());
-    if matched.is_empty() {
-        return Err(format!(
-            "none of its {} channels belongs to a face part of {} (parts: {}); check the channel \
-             names or the character's part patterns",
-            take.channels.len(),
-            character.name,
-            character
-                .parts
-                .iter()
-                .map(|p| p.name.as_str())
-                .collect::<Vec<_>>()
-                .join(", ")
-        ));
-    }
-    if take.frame_count() == 0 {
-        return Err("the animation has no frames".into());
-    }
-    let mut notes = Vec::new();
-    if take.audio.is_empty() {
-        notes.push("no audio: trains the pose model only".to_string());
-    }
-    if (take.fps - character.fps).abs() > 1e-6 {
-        // A character's networks run at one frame rate: a mix of rates cannot be trained.
-        return Err(format!(
-            "animated at {} fps, but the character's config says {} fps; publish it at {} fps \
-             or change the character's fps",
-            take.fps, character.fps, character.fps
-        ));
-    }
-    if !unmatched.is_empty() {
-        notes.push(format!(
-            "{} channel(s) in no face part, not learned: {}",
-            unmatched.len(),
-            unmatched
-                .iter()
-                .take(8)
-                .map(|s| s.as_str())
-                .collect::<Vec<_>>()
-                .join(", ")
-        ));
-    }
-    Ok((!notes.is_empty()).then(|| notes.join("; ")))
 }

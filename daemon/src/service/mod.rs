@@ -9,6 +9,7 @@ pub mod daemon;
 pub mod drops;
 pub mod engine;
 pub mod ingest;
+pub mod jobs;
 pub mod prometheus;
 pub mod router;
 pub mod scheduler;

@@ -9,39 +9,16 @@
 //! trained twice, and a restart re-derives what is due from the database.
 
 use std::collections::{BTreeMap, HashMap};
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
-use audio2rig_jobs::{
-    GateOutcome, Handler, JobContext, JobError, JobKind, JobState, NewJob, NewModel, Shot, ShotRef,
-    ShotStatus, TrainingManifest, ValidationMetrics, train_key,
-};
-use serde::{Deserialize, Serialize};
+use audio2rig_jobs::{JobState, Shot, ShotStatus, Task, train_key};
 use sha2::{Digest, Sha256};
 use tokio::sync::broadcast;
 use tokio::time::Instant;
-use tracing::{Instrument, info, info_span, warn};
+use tracing::info;
 
-use crate::service::engine::{self, TrainRequest};
-use crate::service::prometheus::inc;
+use crate::service::jobs::train::{Mode, TrainJob, TrainPayload, TrainedOn};
 use crate::service::state::{Event, Handle};
-use crate::show::takes::{self, Found};
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Mode {
-    /// Fine-tune the active model (from scratch when there is none).
-    Incremental,
-    /// From scratch (nightly).
-    Full,
-}
-
-#[derive(Debug, Clone, Serialize, Deserialize)]
-pub struct TrainPayload {
-    pub character: String,
-    pub mode: Mode,
-}
 
 /// The shots a character trains on: ingested, and the newest version of each shot.
 pub async fn dataset(h: &Handle, character: &str) -> audio2rig_jobs::Result<Vec<Shot>> {
@@ -80,20 +57,17 @@ pub fn data_hash(shots: &[Shot]) -> String {
 }
 
 /// What the character's latest model (any state) and latest full training were trained on.
-async fn trained_hashes(h: &Handle, character: &str) -> (Option<String>, Option<String>) {
+pub(crate) async fn trained_hashes(
+    h: &Handle,
+    character: &str,
+) -> (Option<String>, Option<String>) {
     let models = h.models.list(Some(character)).await.unwrap_or_default();
-    let hash = |m: &audio2rig_jobs::ModelInfo| {
-        m.manifest
-            .other
-            .get("data_hash")
-            .and_then(|v| v.as_str())
-            .map(String::from)
-    };
+    let hash = |m: &audio2rig_jobs::ModelInfo| TrainedOn::data_hash_of(&m.manifest);
     let latest = models.last().and_then(hash);
     let full = models
         .iter()
         .rev()
-        .find(|m| m.manifest.other.get("mode").and_then(|v| v.as_str()) == Some("full"))
+        .find(|m| TrainedOn::mode_of(&m.manifest) == Some(Mode::Full))
         .and_then(hash);
     (latest, full)
 }
@@ -139,11 +113,17 @@ pub async fn enqueue_training(h: &Handle, character: &str, mode: Mode) -> Option
         character: character.to_string(),
         mode,
     };
-    let job = NewJob::new(
-        JobKind::TRAIN,
-        serde_json::to_value(&payload).unwrap_or_default(),
-    )
-    .idempotency_key(key);
+    let job = match TrainJob::job(&payload) {
+        Ok(job) => job.idempotency_key(key),
+        Err(e) => {
+            h.record_error(
+                "train",
+                None,
+                format!("{character}: cannot encode the job: {e}"),
+            );
+            return None;
+        }
+    };
     match h.queue.enqueue(job).await {
         Ok(e) => {
             if e.created {
@@ -174,25 +154,6 @@ async fn rerun_if_dead(h: &Handle, id: audio2rig_jobs::JobId, character: &str) {
         Ok(_) => info!(job = %id, character, "a training that died runs again"),
         Err(e) => h.record_error("train", None, format!("{character}: cannot retry: {e}")),
     }
-}
-
-/// A training of `character` died: remembered for `status` and the waiting drops' error files.
-pub async fn training_failed(h: &Handle, character: &str, message: String) {
-    h.record_error("train", None, format!("{character}: {message}"));
-    h.set_training_failure(character, message);
-    crate::service::drops::refresh_waiting(h, character).await;
-}
-
-/// A training job a stopped daemon was running on its last attempt (found at startup).
-pub async fn training_died(h: &Handle, job: &audio2rig_jobs::Job) {
-    let Ok(p) = serde_json::from_value::<TrainPayload>(job.payload.clone()) else {
-        return;
-    };
-    let message = format!(
-        "the daemon stopped {} time(s) while training (killed, or crashed: out of memory, say)",
-        job.attempts
-    );
-    training_failed(h, &p.character, message).await;
 }
 
 /// The scheduler task.
@@ -302,226 +263,6 @@ fn until(now: time::OffsetDateTime, hour: u8, minute: u8) -> Option<Duration> {
     Some(Duration::from_millis(
         (at - now).whole_milliseconds().max(0) as u64,
     ))
-}
-
-/// Runs training jobs.
-pub struct TrainHandler {
-    handle: Handle,
-}
-
-impl TrainHandler {
-    pub fn new(handle: Handle) -> Self {
-        TrainHandler { handle }
-    }
-}
-
-impl Handler for TrainHandler {
-    fn handle(
-        &self,
-        ctx: JobContext,
-    ) -> impl std::future::Future<Output = Result<serde_json::Value, JobError>> + Send {
-        let h = self.handle.clone();
-        async move {
-            let p: TrainPayload = ctx.payload()?;
-            let span = info_span!(
-                "job",
-                id = %ctx.job.id,
-                kind = "train",
-                shot = "",
-                character = %p.character,
-                mode = ?p.mode,
-            );
-            let last_attempt = ctx.attempt() >= ctx.job.max_attempts;
-            let cancelled = ctx.cancellation().clone();
-            let character = p.character.clone();
-            let result = train(h.clone(), ctx, p).instrument(span).await;
-            match &result {
-                Err(e) if (!e.retryable || last_attempt) && !cancelled.is_cancelled() => {
-                    training_failed(&h, &character, e.message.clone()).await;
-                }
-                Ok(_) => {
-                    h.clear_training_failure(&character);
-                }
-                Err(_) => {}
-            }
-            result
-        }
-    }
-}
-
-async fn train(h: Handle, ctx: JobContext, p: TrainPayload) -> Result<serde_json::Value, JobError> {
-    let Some(character) = h.character(&p.character).cloned() else {
-        return Err(JobError::permanent(format!(
-            "the character {} is not configured",
-            p.character
-        )));
-    };
-    let shots = dataset(&h, &p.character).await?;
-    if shots.len() < h.config.training.min_shots {
-        return Ok(serde_json::json!({"skipped": "not enough shots"}));
-    }
-    let hash = data_hash(&shots);
-    let (latest, _) = trained_hashes(&h, &p.character).await;
-    if p.mode == Mode::Incremental && latest.as_deref() == Some(&hash) {
-        return Ok(serde_json::json!({"skipped": "a model of this data exists"}));
-    }
-    let parent = match p.mode {
-        Mode::Incremental => match h.models.load_active(&p.character).await {
-            Ok(b) => Some(b),
-            Err(audio2rig_jobs::Error::NoActiveModel { .. }) => None,
-            Err(e) => {
-                warn!("cannot load the active model, training from scratch: {e}");
-                None
-            }
-        },
-        Mode::Full => None,
-    };
-    let cancel = Arc::new(AtomicBool::new(false));
-    let started = std::time::Instant::now();
-    let work = {
-        let cancel = cancel.clone();
-        let shots = shots.clone();
-        let character = character.clone();
-        let parent_bytes = parent.as_ref().map(|b| b.bytes.clone());
-        let effort = h.config.training.effort.clone();
-        let steps = h.config.training.steps;
-        let device = h.options.device;
-        let roots = h.config.roots.clone();
-        let paths = h.config.paths.clone();
-        tokio::task::spawn_blocking(move || {
-            let mut takes = Vec::new();
-            let mut publish_sha256 = Vec::new();
-            let mut failed = Vec::new();
-            for s in &shots {
-                // Recorded by the watcher, read where this (training) host mounts it.
-                let dir = paths.to_local(std::path::Path::new(&s.path));
-                let marker = dir.join("publish.json");
-                let loaded = crate::service::confine::check_inside(&roots, &marker)
-                    .map_err(|e| audio2rig_core::Error::Invalid(e.to_string()))
-                    .and_then(|()| audio2rig_core::formats::publish::read(&marker))
-                    .and_then(|publish| {
-                        crate::service::confine::check_publish(&roots, &dir, &publish)
-                            .map_err(|e| audio2rig_core::Error::Invalid(e.to_string()))?;
-                        takes::load(&Found { dir, publish })
-                    })
-                    .and_then(|t| Ok((t, audio2rig_core::formats::sha256_file(&marker)?)));
-                match loaded {
-                    Ok((t, sha)) => {
-                        takes.push(t);
-                        publish_sha256.push(sha);
-                    }
-                    Err(e) => failed.push((s.clone(), e.to_string())),
-                }
-            }
-            let trained = engine::train(&TrainRequest {
-                character: &character,
-                takes: &takes,
-                publish_sha256: &publish_sha256,
-                device,
-                parent: parent_bytes.as_deref(),
-                effort: &effort,
-                steps,
-                cancel: &cancel,
-            });
-            (trained, failed)
-        })
-    };
-    let (trained, failed) = tokio::select! {
-        r = work => r.map_err(|e| JobError::retryable(format!("training task failed: {e}")))?,
-        _ = ctx.cancellation().cancelled() => {
-            // Shutdown (or the job was cancelled): stop the training at its next check and hand
-            // the job back; it starts over at the next start.
-            cancel.store(true, Ordering::Relaxed);
-            return Err(JobError::retryable("stopped: the daemon is shutting down"));
-        }
-    };
-    for (shot, reason) in &failed {
-        let _ = h
-            .shots
-            .set_status(shot.id, ShotStatus::Invalid, Some(reason))
-            .await;
-        h.record_error(
-            "train",
-            Some(std::path::Path::new(&shot.path)),
-            reason.clone(),
-        );
-    }
-    let trained = trained.map_err(|e| match e {
-        engine::EngineError::Invalid(m) => JobError::permanent(m),
-        other => JobError::retryable(other.to_string()),
-    })?;
-    let used: Vec<&Shot> = shots
-        .iter()
-        .filter(|s| !failed.iter().any(|(f, _)| f.id == s.id))
-        .collect();
-    let used_owned: Vec<Shot> = used.iter().map(|s| (*s).clone()).collect();
-    let mut other = BTreeMap::new();
-    other.insert("data_hash".into(), data_hash(&used_owned).into());
-    other.insert(
-        "mode".into(),
-        match p.mode {
-            Mode::Incremental if parent.is_some() => "incremental",
-            _ => "full",
-        }
-        .into(),
-    );
-    other.insert("engine".into(), engine::ENGINE.into());
-    other.insert(
-        "training_seconds".into(),
-        started.elapsed().as_secs_f64().into(),
-    );
-    let info = h
-        .models
-        .save(NewModel {
-            character: p.character.clone(),
-            parent_version: parent.as_ref().map(|b| b.info.version),
-            bundle: trained.bundle,
-            metrics: ValidationMetrics {
-                skill: trained.skill,
-                other: trained.metrics,
-            },
-            manifest: TrainingManifest {
-                shots: used
-                    .iter()
-                    .map(|s| ShotRef {
-                        path: s.path.clone(),
-                        content_sha256: s.content_sha256.clone(),
-                    })
-                    .collect(),
-                other,
-            },
-        })
-        .await?;
-    inc(&h.metrics.trainings);
-    let outcome = h.models.promote(&p.character, info.version).await?;
-    let result = match &outcome {
-        GateOutcome::Promoted {
-            version, reason, ..
-        } => {
-            inc(&h.metrics.models_promoted);
-            h.model_activated(&p.character, *version);
-            serde_json::json!({"version": version, "promoted": true, "reason": reason, "skill": trained.skill})
-        }
-        GateOutcome::Rejected { version, reason } => {
-            inc(&h.metrics.models_rejected);
-            serde_json::json!({"version": version, "promoted": false, "reason": reason, "skill": trained.skill})
-        }
-    };
-    if let Err(e) = h
-        .models
-        .prune(&p.character, h.config.training.keep_versions)
-        .await
-    {
-        warn!("cannot prune old models: {e}");
-    }
-    info!(
-        version = info.version,
-        skill = trained.skill,
-        seconds = started.elapsed().as_secs_f64(),
-        shots = used.len(),
-        "trained"
-    );
-    Ok(result)
 }
 
 #[cfg(test)]

@@ -1,0 +1,320 @@
+//! Training jobs: a character's payload, and its handler (train, save, gate, prune).
+
+use std::collections::BTreeMap;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use audio2rig_jobs::{
+    GateOutcome, JobContext, JobError, JobKind, NewModel, Shot, ShotRef, ShotStatus, Task,
+    TrainingManifest, ValidationMetrics,
+};
+use serde::{Deserialize, Serialize};
+use tracing::{Instrument, info, info_span, warn};
+
+use crate::service::engine::{self, TrainRequest};
+use crate::service::prometheus::inc;
+use crate::service::scheduler::{data_hash, dataset, trained_hashes};
+use crate::service::state::Handle;
+use crate::show::takes::{self, Found};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Mode {
+    /// Fine-tune the active model (from scratch when there is none).
+    Incremental,
+    /// From scratch (nightly).
+    Full,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct TrainPayload {
+    pub character: String,
+    pub mode: Mode,
+}
+
+/// What a model trained by the daemon records in its manifest beside its shots
+/// ([`TrainingManifest::other`]; the field names are the stored format).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrainedOn {
+    /// [`crate::service::scheduler::data_hash`] of the shots it was trained on.
+    pub data_hash: String,
+    /// `incremental` (fine-tuned from the active model) or `full` (from scratch).
+    pub mode: Mode,
+    /// [`engine::ENGINE`].
+    pub engine: String,
+    pub training_seconds: f64,
+}
+
+impl TrainedOn {
+    /// As the manifest's `other` map.
+    pub fn to_other(&self) -> Result<BTreeMap<String, serde_json::Value>, serde_json::Error> {
+        match serde_json::to_value(self)? {
+            serde_json::Value::Object(map) => Ok(map.into_iter().collect()),
+            other => Err(serde::ser::Error::custom(format!(
+                "not a JSON object: {other}"
+            ))),
+        }
+    }
+
+    /// The data hash a manifest records (none for a model the daemon did not train).
+    pub fn data_hash_of(manifest: &TrainingManifest) -> Option<String> {
+        manifest
+            .other
+            .get("data_hash")
+            .and_then(|v| String::deserialize(v).ok())
+    }
+
+    /// The mode a manifest records.
+    pub fn mode_of(manifest: &TrainingManifest) -> Option<Mode> {
+        manifest
+            .other
+            .get("mode")
+            .and_then(|v| Mode::deserialize(v).ok())
+    }
+}
+
+/// The takes of `shots` (where this host mounts them, confined to the roots), the sha256 of each
+/// one's publish.json, and the shots that cannot be read, with why.
+#[allow(clippy::type_complexity)]
+fn load_takes(
+    roots: &[std::path::PathBuf],
+    paths: &crate::show::paths::PathMap,
+    shots: &[Shot],
+) -> (
+    Vec<audio2rig_core::dataset::Take>,
+    Vec<String>,
+    Vec<(Shot, String)>,
+) {
+    let mut takes = Vec::new();
+    let mut publish_sha256 = Vec::new();
+    let mut failed = Vec::new();
+    for s in shots {
+        // Recorded by the watcher, read where this (training) host mounts it.
+        let dir = paths.to_local(std::path::Path::new(&s.path));
+        let marker = dir.join("publish.json");
+        let loaded = crate::service::confine::check_inside(roots, &marker)
+            .map_err(|e| audio2rig_core::Error::Invalid(e.to_string()))
+            .and_then(|()| audio2rig_core::formats::publish::read(&marker))
+            .and_then(|publish| {
+                crate::service::confine::check_publish(roots, &dir, &publish)
+                    .map_err(|e| audio2rig_core::Error::Invalid(e.to_string()))?;
+                takes::load(&Found { dir, publish })
+            })
+            .and_then(|t| Ok((t, audio2rig_core::formats::sha256_file(&marker)?)));
+        match loaded {
+            Ok((t, sha)) => {
+                takes.push(t);
+                publish_sha256.push(sha);
+            }
+            Err(e) => failed.push((s.clone(), e.to_string())),
+        }
+    }
+    (takes, publish_sha256, failed)
+}
+
+/// A training of `character` died: remembered for `status` and the waiting drops' error files.
+pub async fn training_failed(h: &Handle, character: &str, message: String) {
+    h.record_error("train", None, format!("{character}: {message}"));
+    h.set_training_failure(character, message);
+    crate::service::drops::refresh_waiting(h, character).await;
+}
+
+/// A training job a stopped daemon was running on its last attempt (found at startup).
+pub async fn training_died(h: &Handle, job: &audio2rig_jobs::Job) {
+    let Some(p) = TrainJob::payload_of(job) else {
+        return;
+    };
+    let message = format!(
+        "the daemon stopped {} time(s) while training (killed, or crashed: out of memory, say)",
+        job.attempts
+    );
+    training_failed(h, &p.character, message).await;
+}
+
+/// Runs training jobs.
+pub struct TrainJob(pub Handle);
+
+impl Task for TrainJob {
+    const KIND: JobKind = JobKind::TRAIN;
+    type Payload = TrainPayload;
+
+    fn run(
+        &self,
+        ctx: JobContext,
+        p: TrainPayload,
+    ) -> impl std::future::Future<Output = Result<serde_json::Value, JobError>> + Send {
+        let h = self.0.clone();
+        async move {
+            let span = info_span!(
+                "job",
+                id = %ctx.job.id,
+                kind = "train",
+                shot = "",
+                character = %p.character,
+                mode = ?p.mode,
+            );
+            let last_attempt = ctx.attempt() >= ctx.job.max_attempts;
+            let cancelled = ctx.cancellation().clone();
+            let character = p.character.clone();
+            let result = train(h.clone(), ctx, p).instrument(span).await;
+            match &result {
+                Err(e) if (!e.retryable || last_attempt) && !cancelled.is_cancelled() => {
+                    training_failed(&h, &character, e.message.clone()).await;
+                }
+                Ok(_) => {
+                    h.clear_training_failure(&character);
+                }
+                Err(_) => {}
+            }
+            result
+        }
+    }
+}
+
+async fn train(h: Handle, ctx: JobContext, p: TrainPayload) -> Result<serde_json::Value, JobError> {
+    let Some(character) = h.character(&p.character).cloned() else {
+        return Err(JobError::permanent(format!(
+            "the character {} is not configured",
+            p.character
+        )));
+    };
+    let shots = dataset(&h, &p.character).await?;
+    if shots.len() < h.config.training.min_shots {
+        return Ok(serde_json::json!({"skipped": "not enough shots"}));
+    }
+    let hash = data_hash(&shots);
+    let (latest, _) = trained_hashes(&h, &p.character).await;
+    if p.mode == Mode::Incremental && latest.as_deref() == Some(&hash) {
+        return Ok(serde_json::json!({"skipped": "a model of this data exists"}));
+    }
+    let parent = match p.mode {
+        Mode::Incremental => match h.models.load_active(&p.character).await {
+            Ok(b) => Some(b),
+            Err(audio2rig_jobs::Error::NoActiveModel { .. }) => None,
+            Err(e) => {
+                warn!("cannot load the active model, training from scratch: {e}");
+                None
+            }
+        },
+        Mode::Full => None,
+    };
+    let cancel = Arc::new(AtomicBool::new(false));
+    let started = std::time::Instant::now();
+    let work = {
+        let cancel = cancel.clone();
+        let shots = shots.clone();
+        let character = character.clone();
+        let parent_bytes = parent.as_ref().map(|b| b.bytes.clone());
+        let effort = h.config.training.effort.clone();
+        let steps = h.config.training.steps;
+        let device = h.options.device;
+        let roots = h.config.roots.clone();
+        let paths = h.config.paths.clone();
+        super::blocking("training task", move || {
+            let (takes, publish_sha256, failed) = load_takes(&roots, &paths, &shots);
+            let trained = engine::train(&TrainRequest {
+                character: &character,
+                takes: &takes,
+                publish_sha256: &publish_sha256,
+                device,
+                parent: parent_bytes.as_deref(),
+                effort: &effort,
+                steps,
+                cancel: &cancel,
+            });
+            (trained, failed)
+        })
+    };
+    let (trained, failed) = tokio::select! {
+        r = work => r.map_err(|e| JobError::retryable(format!("training task failed: {e}")))?,
+        _ = ctx.cancellation().cancelled() => {
+            // Shutdown (or the job was cancelled): stop the training at its next check and hand
+            // the job back; it starts over at the next start.
+            cancel.store(true, Ordering::Relaxed);
+            return Err(JobError::retryable("stopped: the daemon is shutting down"));
+        }
+    };
+    for (shot, reason) in &failed {
+        let _ = h
+            .shots
+            .set_status(shot.id, ShotStatus::Invalid, Some(reason))
+            .await;
+        h.record_error(
+            "train",
+            Some(std::path::Path::new(&shot.path)),
+            reason.clone(),
+        );
+    }
+    let trained = trained.map_err(|e| match e {
+        engine::EngineError::Invalid(m) => JobError::permanent(m),
+        other => JobError::retryable(other.to_string()),
+    })?;
+    let used: Vec<&Shot> = shots
+        .iter()
+        .filter(|s| !failed.iter().any(|(f, _)| f.id == s.id))
+        .collect();
+    let used_owned: Vec<Shot> = used.iter().map(|s| (*s).clone()).collect();
+    let other = TrainedOn {
+        data_hash: data_hash(&used_owned),
+        mode: match p.mode {
+            Mode::Incremental if parent.is_some() => Mode::Incremental,
+            _ => Mode::Full,
+        },
+        engine: engine::ENGINE.into(),
+        training_seconds: started.elapsed().as_secs_f64(),
+    }
+    .to_other()
+    .map_err(|e| JobError::permanent(format!("cannot record the training: {e}")))?;
+    let info = h
+        .models
+        .save(NewModel {
+            character: p.character.clone(),
+            parent_version: parent.as_ref().map(|b| b.info.version),
+            bundle: trained.bundle,
+            metrics: ValidationMetrics {
+                skill: trained.skill,
+                other: trained.metrics,
+            },
+            manifest: TrainingManifest {
+                shots: used
+                    .iter()
+                    .map(|s| ShotRef {
+                        path: s.path.clone(),
+                        content_sha256: s.content_sha256.clone(),
+                    })
+                    .collect(),
+                other,
+            },
+        })
+        .await?;
+    inc(&h.metrics.trainings);
+    let outcome = h.models.promote(&p.character, info.version).await?;
+    let result = match &outcome {
+        GateOutcome::Promoted {
+            version, reason, ..
+        } => {
+            inc(&h.metrics.models_promoted);
+            h.model_activated(&p.character, *version);
+            serde_json::json!({"version": version, "promoted": true, "reason": reason, "skill": trained.skill})
+        }
+        GateOutcome::Rejected { version, reason } => {
+            inc(&h.metrics.models_rejected);
+            serde_json::json!({"version": version, "promoted": false, "reason": reason, "skill": trained.skill})
+        }
+    };
+    if let Err(e) = h
+        .models
+        .prune(&p.character, h.config.training.keep_versions)
+        .await
+    {
+        warn!("cannot prune old models: {e}");
+    }
+    info!(
+        version = info.version,
+        skill = trained.skill,
+        seconds = started.elapsed().as_secs_f64(),
+        shots = used.len(),
+        "trained"
+    );
+    Ok(result)
+}
