@@ -119,7 +119,7 @@ fn openmp_passive() {
             .args(std::env::args_os().skip(1))
             .env("OMP_WAIT_POLICY", "PASSIVE")
             .exec();
-        tracing::warn!(error = %err, "could not re-execute with OMP_WAIT_POLICY=PASSIVE");
+        tracing::warn!(target: "audio2rig_daemon::openmp", error = %err, "could not re-execute with OMP_WAIT_POLICY=PASSIVE");
     }
 }
 

@@ -12,6 +12,10 @@ use audio2rig_core::formats::{livelink, npy, publish};
 
 use crate::show::layout::{Layout, LayoutError, Patterns, PublishRequest, write_publish};
 
+/// The log target this code had before daemon/src was split into folders (log lines stay as
+/// they were).
+const LOG: &str = "audio2rig_daemon::import";
+
 #[derive(Debug, clap::Subcommand)]
 pub enum ImportCommand {
     /// FACEGOOD takes: `<take>.npy` (frames x channels) + `<take>.wav`, names in channel_names.npy.
@@ -404,7 +408,7 @@ fn skip(
     let path = layout.publish_dir(seq, shot, character, last);
     match if_exists {
         IfExists::Skip => {
-            tracing::info!(dir = %path.display(), "already published; skipped");
+            tracing::info!(target: LOG, dir = %path.display(), "already published; skipped");
             Ok(true)
         }
         IfExists::NewVersion => Ok(false),

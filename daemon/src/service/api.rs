@@ -45,6 +45,10 @@ use crate::service::prometheus::inc;
 use crate::service::state::Handle;
 use crate::show::character;
 
+/// The log target this code had before daemon/src was split into folders (log lines stay as
+/// they were).
+const LOG: &str = "audio2rig_daemon::api";
+
 /// The largest request body (a WAV, or a JSON request with the WAV in base64).
 pub const MAX_BODY: usize = 256 * 1024 * 1024;
 
@@ -70,7 +74,7 @@ pub async fn serve(handle: Handle, listener: tokio::net::TcpListener) {
                 Ok((stream, _)) => stream,
                 Err(e) => {
                     // EMFILE and the like: wait a little rather than spin.
-                    warn!("the API cannot accept a connection: {e}");
+                    warn!(target: LOG, "the API cannot accept a connection: {e}");
                     tokio::time::sleep(std::time::Duration::from_millis(200)).await;
                     continue;
                 }
@@ -96,7 +100,7 @@ pub async fn serve(handle: Handle, listener: tokio::net::TcpListener) {
                 tokio::select! {
                     r = conn.as_mut() => {
                         if let Err(e) = r {
-                            tracing::debug!("API connection: {e}");
+                            tracing::debug!(target: LOG, "API connection: {e}");
                         }
                         return;
                     }
@@ -109,7 +113,7 @@ pub async fn serve(handle: Handle, listener: tokio::net::TcpListener) {
                         let quiet = started.elapsed().as_millis() as u64
                             - last.load(Ordering::Relaxed).min(started.elapsed().as_millis() as u64);
                         if quiet >= idle_timeout.as_millis() as u64 {
-                            tracing::debug!("closing an idle API connection");
+                            tracing::debug!(target: LOG, "closing an idle API connection");
                             return;
                         }
                     }
@@ -525,7 +529,7 @@ async fn preview(
         }
         Err(e) => {
             inc(&h.metrics.preview_errors);
-            info!(status = %e.0, "preview refused: {}", e.1);
+            info!(target: LOG, status = %e.0, "preview refused: {}", e.1);
             e.into_response()
         }
     }

@@ -36,6 +36,10 @@ use crate::service::scheduler;
 use crate::service::state::{DaemonOptions, Handle, Stores};
 use crate::service::watch::FsWatcher;
 
+/// The log target this code had before daemon/src was split into folders (log lines stay as
+/// they were).
+const LOG: &str = "audio2rig_daemon::daemon";
+
 /// A started daemon.
 pub struct Daemon {
     handle: Handle,
@@ -125,7 +129,7 @@ impl Daemon {
             announced,
         );
         let h = &handle;
-        info!(
+        info!(target: LOG,
             roots = ?h.config.roots,
             database = %h.config.database.display_name(),
             role = h.config.role.as_str(),
@@ -139,7 +143,7 @@ impl Daemon {
         match h.queue.reclaim_expired_jobs().await {
             Ok(jobs) if jobs.is_empty() => {}
             Ok(jobs) => {
-                info!(
+                info!(target: LOG,
                     reclaimed = jobs.len(),
                     "reclaimed the jobs of a stopped daemon"
                 );
@@ -151,7 +155,7 @@ impl Daemon {
                     }
                 }
             }
-            Err(e) => warn!("cannot reclaim expired leases: {e}"),
+            Err(e) => warn!(target: LOG, "cannot reclaim expired leases: {e}"),
         }
 
         let mut tasks = JoinSet::new();
@@ -167,7 +171,7 @@ impl Daemon {
 
             // Watch before the first scan, so nothing lands between the two unseen.
             let watcher = FsWatcher::start(h.config.watcher, &h.config.roots, fs_tx)?;
-            info!(backend = ?h.config.watcher, "watching");
+            info!(target: LOG, backend = ?h.config.watcher, "watching");
 
             let publishes = ingest::Publishes::new(handle.clone()).await?;
             let tracker = drops::Tracker::new(handle.clone()).await?;
@@ -198,7 +202,7 @@ impl Daemon {
                 })?;
             let address = listener.local_addr()?;
             if !address.ip().is_loopback() {
-                warn!(
+                warn!(target: LOG,
                     %address,
                     "the API is bound beyond loopback (api.allow_remote): every request needs the \
                      api.token; make sure the network in between is trusted"
@@ -207,9 +211,9 @@ impl Daemon {
             h.set_api_address(address);
             let file = h.config.api_address_file();
             if let Err(e) = std::fs::write(&file, address.to_string()) {
-                warn!(file = %file.display(), "cannot record the API address: {e}");
+                warn!(target: LOG, file = %file.display(), "cannot record the API address: {e}");
             }
-            info!(%address, "API listening");
+            info!(target: LOG, %address, "API listening");
             println!("audio2rig daemon: API on http://{address}");
             tasks.spawn(crate::service::api::serve(handle.clone(), listener));
         }
@@ -271,7 +275,7 @@ impl Daemon {
         })
         .await;
         if drained.is_err() {
-            warn!(
+            warn!(target: LOG,
                 ?timeout,
                 "jobs still running at the shutdown timeout; their leases expire and they run again at the next start"
             );
@@ -282,14 +286,14 @@ impl Daemon {
         .await;
         self.tasks.abort_all();
         if let Err(e) = h.hosts.stopped(&h.host_id).await {
-            warn!("cannot record this host as stopped: {e}");
+            warn!(target: LOG, "cannot record this host as stopped: {e}");
         }
         if let Err(e) = h.db.checkpoint().await {
-            warn!("cannot checkpoint the database: {e}");
+            warn!(target: LOG, "cannot checkpoint the database: {e}");
         }
         let _ = std::fs::remove_file(h.config.api_address_file());
         h.db.close().await;
-        info!("audio2rig daemon stopped");
+        info!(target: LOG, "audio2rig daemon stopped");
     }
 }
 
@@ -305,7 +309,7 @@ async fn heartbeat(h: Handle) {
         }
         let api = h.api_address().map(|a| a.to_string());
         if let Err(e) = h.hosts.heartbeat(&h.host_id, api.as_deref()).await {
-            warn!("cannot record this host's heartbeat: {e}");
+            warn!(target: LOG, "cannot record this host's heartbeat: {e}");
         }
         match h.models.active_versions().await {
             Ok(active) => {
@@ -313,7 +317,7 @@ async fn heartbeat(h: Handle) {
                     h.model_activated(&character, version);
                 }
             }
-            Err(e) => warn!("cannot read the active models: {e}"),
+            Err(e) => warn!(target: LOG, "cannot read the active models: {e}"),
         }
     }
 }
@@ -323,8 +327,8 @@ pub async fn run(config: Config, options: DaemonOptions) -> anyhow::Result<()> {
     let daemon = Daemon::start(config, options).await?;
     let handle = daemon.handle();
     tokio::select! {
-        signal = crate::service::shutdown::signal() => info!(signal, "shutting down"),
-        _ = handle.shutdown.wait() => info!("shutting down"),
+        signal = crate::service::shutdown::signal() => info!(target: LOG, signal, "shutting down"),
+        _ = handle.shutdown.wait() => info!(target: LOG, "shutting down"),
     }
     daemon.stop().await;
     Ok(())

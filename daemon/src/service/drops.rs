@@ -43,6 +43,10 @@ pub use crate::service::watch::Activity;
 use crate::show::character;
 use crate::show::layout::{self, error_path, keys_path, maya_anim_path};
 
+/// The log target this code had before daemon/src was split into folders (log lines stay as
+/// they were).
+const LOG: &str = "audio2rig_daemon::drops";
+
 /// A settings sidecar is small: anything larger is refused unread.
 pub const MAX_SIDECAR_BYTES: u64 = 1 << 20;
 
@@ -163,7 +167,7 @@ impl Tracker {
                 *entry = (job.id.0, Known { sig: p.sig });
             }
         }
-        info!(drops = known.len(), "drops already in the queue");
+        info!(target: LOG, drops = known.len(), "drops already in the queue");
         Ok(Tracker {
             handle,
             pending: HashMap::new(),
@@ -270,7 +274,7 @@ impl Tracker {
         if h.config.results.regenerate_on_new_model {
             again.extend(self.known.keys().cloned());
         }
-        info!(
+        info!(target: LOG,
             character,
             version,
             drops = again.len(),
@@ -424,7 +428,7 @@ impl Tracker {
         let Some(active) = active else {
             inc(&h.metrics.drops_waiting);
             h.drop_waits(wav, &character);
-            info!(wav = %wav.display(), %character, "drop waits for the first model");
+            info!(target: LOG, wav = %wav.display(), %character, "drop waits for the first model");
             write_error(&h, &result_dir, &name, &waiting_report(&h, wav, &character)).await;
             return;
         };
@@ -463,7 +467,7 @@ impl Tracker {
         match h.queue.enqueue(job).await {
             Ok(e) if e.created => {
                 inc(&h.metrics.drops_enqueued);
-                info!(job = %e.id, wav = %wav.display(), character = %payload.character, model = payload.model_version, "drop enqueued");
+                info!(target: LOG, job = %e.id, wav = %wav.display(), character = %payload.character, model = payload.model_version, "drop enqueued");
             }
             Ok(e) => self.again(e.id, wav, &payload).await,
             Err(e) => {
@@ -529,14 +533,14 @@ impl Tracker {
             }
         };
         if !rerun {
-            debug!(job = %id, wav = %wav.display(), "this WAV and settings were already keyed with this model");
+            debug!(target: LOG, job = %id, wav = %wav.display(), "this WAV and settings were already keyed with this model");
             h.drop_done(wav);
             return;
         }
         match h.queue.rerun(id, None).await {
             Ok(_) => {
                 inc(&h.metrics.drops_enqueued);
-                info!(job = %id, wav = %wav.display(), was = %job.state.as_str(), "drop keyed again");
+                info!(target: LOG, job = %id, wav = %wav.display(), was = %job.state.as_str(), "drop keyed again");
             }
             Err(e) => h.record_error("drop", Some(wav), format!("cannot run its job again: {e}")),
         }
@@ -813,7 +817,7 @@ pub async fn write_error(h: &Handle, result_dir: &Path, name: &str, report: &Err
     }) {
         Ok(b) => b,
         Err(e) => {
-            warn!("cannot encode an error file: {e}");
+            warn!(target: LOG, "cannot encode an error file: {e}");
             return;
         }
     };

@@ -22,6 +22,10 @@ use audio2rig_core::infer::{InferOptions, Model as Nets};
 use audio2rig_core::nets::config::Schedule;
 use audio2rig_core::nets::{self, Bundle, Progress, TrainConfig, TrainInput};
 
+/// The log target this code had before daemon/src was split into folders (log lines stay as
+/// they were).
+const LOG: &str = "audio2rig_daemon::engine";
+
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
 pub enum EngineError {
@@ -111,7 +115,7 @@ struct Cancel<'a>(&'a AtomicBool);
 
 impl Progress for Cancel<'_> {
     fn message(&mut self, text: &str) {
-        tracing::info!("{text}");
+        tracing::info!(target: LOG, "{text}");
     }
 
     fn stop(&mut self) -> bool {
@@ -139,7 +143,7 @@ pub fn train(req: &TrainRequest<'_>) -> Result<Trained> {
     let parent = match req.parent.map(read_bundle) {
         Some(Ok(b)) => Some(b),
         Some(Err(e)) => {
-            tracing::warn!("the active model cannot be fine-tuned, training from scratch: {e}");
+            tracing::warn!(target: LOG, "the active model cannot be fine-tuned, training from scratch: {e}");
             metrics.insert("parent_unreadable".into(), e.to_string().into());
             None
         }

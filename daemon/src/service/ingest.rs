@@ -19,6 +19,10 @@ use crate::service::prometheus::inc;
 use crate::service::state::Handle;
 use crate::show::layout::PUBLISH_FILE;
 
+/// The log target this code had before daemon/src was split into folders (log lines stay as
+/// they were).
+const LOG: &str = "audio2rig_daemon::ingest";
+
 /// What the router tells the publish intake.
 #[derive(Debug)]
 pub enum PublishMsg {
@@ -207,7 +211,7 @@ impl Publishes {
         self.known.insert(dir.clone(), hash.clone());
         if change != ShotChange::Unchanged {
             inc(&h.metrics.publishes_recorded);
-            info!(dir = %dir.display(), ?change, status = %shot.status.as_str(), "publish recorded");
+            info!(target: LOG, dir = %dir.display(), ?change, status = %shot.status.as_str(), "publish recorded");
         }
         if shot.status == ShotStatus::Superseded {
             // An older version arriving after a newer one: recorded, never trained on.
@@ -250,7 +254,9 @@ impl Publishes {
             if revalidate { ":configured" } else { "" }
         ));
         match h.queue.enqueue(job).await {
-            Ok(e) if e.created => debug!(job = %e.id, dir = %dir.display(), "ingest enqueued"),
+            Ok(e) if e.created => {
+                debug!(target: LOG, job = %e.id, dir = %dir.display(), "ingest enqueued")
+            }
             Ok(_) => {}
             Err(e) => {
                 self.known.remove(&dir);
@@ -273,7 +279,7 @@ impl Publishes {
             reason: String::new(),
         });
         if w.reason != reason {
-            debug!(dir = %dir.display(), %reason, "publish not complete yet");
+            debug!(target: LOG, dir = %dir.display(), %reason, "publish not complete yet");
             w.reason = reason.clone();
         }
         if now.duration_since(w.since) >= MISMATCH_PATIENCE {

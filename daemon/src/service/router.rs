@@ -14,6 +14,10 @@ use crate::service::prometheus::inc;
 use crate::service::state::Handle;
 use crate::service::watch::{self, Activity, FsEvent, Target};
 
+/// The log target this code had before daemon/src was split into folders (log lines stay as
+/// they were).
+const LOG: &str = "audio2rig_daemon::daemon";
+
 /// Turns file system events and scans into work for the drop tracker and the publish intake.
 pub struct Router {
     pub handle: Handle,
@@ -114,7 +118,7 @@ impl Router {
         let level_info = why != "reconciliation";
         macro_rules! report {
             ($($t:tt)*) => {
-                if level_info { info!($($t)*) } else { tracing::debug!($($t)*) }
+                if level_info { info!(target: LOG, $($t)*) } else { tracing::debug!(target: LOG, $($t)*) }
             };
         }
         report!(

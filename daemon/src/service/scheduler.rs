@@ -20,6 +20,10 @@ use tracing::info;
 use crate::service::jobs::train::{Mode, TrainJob, TrainPayload, TrainedOn};
 use crate::service::state::{Event, Handle};
 
+/// The log target this code had before daemon/src was split into folders (log lines stay as
+/// they were).
+const LOG: &str = "audio2rig_daemon::scheduler";
+
 /// The shots a character trains on: ingested, and the newest version of each shot.
 pub async fn dataset(h: &Handle, character: &str) -> audio2rig_jobs::Result<Vec<Shot>> {
     let shots = h
@@ -86,7 +90,7 @@ pub async fn enqueue_training(h: &Handle, character: &str, mode: Mode) -> Option
         }
     };
     if shots.len() < h.config.training.min_shots {
-        info!(
+        info!(target: LOG,
             character,
             shots = shots.len(),
             min_shots = h.config.training.min_shots,
@@ -127,7 +131,7 @@ pub async fn enqueue_training(h: &Handle, character: &str, mode: Mode) -> Option
     match h.queue.enqueue(job).await {
         Ok(e) => {
             if e.created {
-                info!(job = %e.id, character, ?mode, shots = shots.len(), "training enqueued");
+                info!(target: LOG, job = %e.id, character, ?mode, shots = shots.len(), "training enqueued");
             } else {
                 rerun_if_dead(h, e.id, character).await;
             }
@@ -151,7 +155,7 @@ async fn rerun_if_dead(h: &Handle, id: audio2rig_jobs::JobId, character: &str) {
         return;
     }
     match h.queue.rerun(id, None).await {
-        Ok(_) => info!(job = %id, character, "a training that died runs again"),
+        Ok(_) => info!(target: LOG, job = %id, character, "a training that died runs again"),
         Err(e) => h.record_error("train", None, format!("{character}: cannot retry: {e}")),
     }
 }
@@ -195,7 +199,7 @@ pub async fn run(h: Handle, mut events: broadcast::Receiver<Event>) {
                 }
             }
             _ = tokio::time::sleep_until(nightly_at.unwrap_or(far)), if nightly_at.is_some() => {
-                info!("nightly full retraining");
+                info!(target: LOG, "nightly full retraining");
                 for character in h.config.characters.keys() {
                     enqueue_training(&h, character, Mode::Full).await;
                     // An incremental training that died is retried too.

@@ -5,6 +5,10 @@
 
 use tokio_util::sync::CancellationToken;
 
+/// The log target this code had before daemon/src was split into folders (log lines stay as
+/// they were).
+const LOG: &str = "audio2rig_daemon::shutdown";
+
 /// A cheap, cloneable shutdown signal.
 #[derive(Debug, Clone, Default)]
 pub struct Shutdown {
@@ -40,7 +44,7 @@ pub async fn signal() -> &'static str {
         let mut term = match signal(SignalKind::terminate()) {
             Ok(s) => s,
             Err(e) => {
-                tracing::warn!("cannot listen for SIGTERM: {e}");
+                tracing::warn!(target: LOG, "cannot listen for SIGTERM: {e}");
                 let _ = tokio::signal::ctrl_c().await;
                 return "SIGINT";
             }

@@ -18,6 +18,10 @@ use crate::service::prometheus::Metrics;
 use crate::service::shutdown::Shutdown;
 use crate::show::layout::Layout;
 
+/// The log target this code had before daemon/src was split into folders (log lines stay as
+/// they were).
+const LOG: &str = "audio2rig_daemon::daemon";
+
 /// What components tell each other.
 #[derive(Debug, Clone)]
 pub enum Event {
@@ -214,7 +218,7 @@ impl Handle {
 
     pub fn record_error(&self, what: &str, path: Option<&Path>, message: impl Into<String>) {
         let message = message.into();
-        warn!(what, path = ?path.map(Path::display), "{message}");
+        warn!(target: LOG, what, path = ?path.map(Path::display), "{message}");
         let mut errors = lock(&self.recent_errors);
         if errors.len() >= 50 {
             errors.pop_front();

@@ -18,6 +18,10 @@ use tokio::sync::mpsc;
 use crate::service::config::Watcher;
 use crate::show::layout::{Layout, PUBLISH_FILE};
 
+/// The log target this code had before daemon/src was split into folders (log lines stay as
+/// they were).
+const LOG: &str = "audio2rig_daemon::watch";
+
 /// What the watcher reports.
 #[derive(Debug)]
 pub enum FsEvent {
@@ -362,7 +366,7 @@ pub fn scan_folder(layouts: &[Layout], dir: &Path) -> Vec<Target> {
     while let Some((d, depth)) = stack.pop() {
         visited += 1;
         if visited > 100_000 {
-            tracing::warn!(dir = %dir.display(), "stopped scanning a new folder after 100000 folders; the reconciliation scan covers the rest");
+            tracing::warn!(target: LOG, dir = %dir.display(), "stopped scanning a new folder after 100000 folders; the reconciliation scan covers the rest");
             break;
         }
         let Ok(entries) = std::fs::read_dir(&d) else {

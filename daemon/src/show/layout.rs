@@ -19,6 +19,10 @@ use std::time::SystemTime;
 use audio2rig_core::formats::{self, anim, anim::Anim, publish, publish::Publish};
 use serde::{Deserialize, Serialize};
 
+/// The log target this code had before daemon/src was split into folders (log lines stay as
+/// they were).
+const LOG: &str = "audio2rig_daemon::layout";
+
 pub const PUBLISH_FILE: &str = "publish.json";
 pub const ANIM_FILE: &str = "anim.json";
 pub const AUDIO_FILE: &str = "audio.wav";
@@ -550,13 +554,13 @@ pub fn write_publish(layout: &Layout, req: &PublishRequest<'_>) -> Result<PathBu
     }
     match fill_publish(&dir, version, req) {
         Ok(()) => {
-            tracing::info!(dir = %dir.display(), "published");
+            tracing::info!(target: LOG, dir = %dir.display(), "published");
             Ok(dir)
         }
         Err(e) => {
             // The folder is ours (created exclusively above); leave no unfinished version behind.
             if let Err(rm) = fs::remove_dir_all(&dir) {
-                tracing::warn!(dir = %dir.display(), error = %rm, "could not remove the unfinished publish");
+                tracing::warn!(target: LOG, dir = %dir.display(), error = %rm, "could not remove the unfinished publish");
             }
             Err(e)
         }

@@ -20,6 +20,10 @@ use crate::service::prometheus::inc;
 use crate::service::state::{Handle, ModelError};
 use crate::show::layout::{self, PUBLISH_FILE, keys_path};
 
+/// The log target this code had before daemon/src was split into folders (log lines stay as
+/// they were).
+const LOG: &str = "audio2rig_daemon::drops";
+
 /// An inference job's payload. `root` is the enqueuing host's root; `wav` and `result_dir` are
 /// relative to it (payloads of builds before several hosts have them absolute: both are read,
 /// see [`InferPayload::localized`]).
@@ -111,7 +115,7 @@ async fn run_infer(
                 h.metrics.drop_latency.observe(seen.elapsed());
             }
             let out = keys_path(&p.result_dir, &p.name);
-            info!(path = %out.display(), version, channels, keys, ms = started.elapsed().as_millis() as u64, "key file written");
+            info!(target: LOG, path = %out.display(), version, channels, keys, ms = started.elapsed().as_millis() as u64, "key file written");
             return Ok(serde_json::json!({
                 "keys": out,
                 "result_version": version,
@@ -121,7 +125,7 @@ async fn run_infer(
             }));
         }
         Ok(Done::Skipped(why)) => {
-            info!(why, "skipped");
+            info!(target: LOG, why, "skipped");
             return Ok(serde_json::json!({ "skipped": why }));
         }
         Err(Failure::Permanent(message, help)) => (message, help, true),
@@ -251,7 +255,7 @@ async fn reference_publish(h: &Handle, p: &InferPayload) -> Option<Reference> {
     {
         Ok(s) => s,
         Err(e) => {
-            warn!("cannot list the publishes of {}: {e}", p.character);
+            warn!(target: LOG, "cannot list the publishes of {}: {e}", p.character);
             return None;
         }
     };
@@ -285,7 +289,7 @@ fn read_reference(reference: &Reference) -> Option<(f64, audio2rig_core::formats
     };
     read()
         .map_err(|e| {
-            warn!(publish = %reference.dir.display(), "cannot read the reference publish: {e}");
+            warn!(target: LOG, publish = %reference.dir.display(), "cannot read the reference publish: {e}");
         })
         .ok()
 }

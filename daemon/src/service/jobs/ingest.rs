@@ -13,6 +13,10 @@ use crate::service::state::{Event, Handle};
 use crate::show::layout::PUBLISH_FILE;
 use crate::show::takes::{self, Found};
 
+/// The log target this code had before daemon/src was split into folders (log lines stay as
+/// they were).
+const LOG: &str = "audio2rig_daemon::ingest";
+
 /// An ingest job's payload.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct IngestPayload {
@@ -82,7 +86,7 @@ async fn ingest(h: Handle, p: IngestPayload) -> Result<serde_json::Value, JobErr
                 .set_status(shot.id, ShotStatus::Ingested, detail.as_deref())
                 .await?;
             inc(&h.metrics.shots_ingested);
-            info!(path = %path_str, detail = detail.as_deref().unwrap_or(""), "ingested");
+            info!(target: LOG, path = %path_str, detail = detail.as_deref().unwrap_or(""), "ingested");
             h.publish(Event::DataChanged {
                 character: p.character.clone(),
             });

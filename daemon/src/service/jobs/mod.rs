@@ -13,6 +13,10 @@ use tracing::error;
 
 use crate::service::state::Handle;
 
+/// The log target this code had before daemon/src was split into folders (log lines stay as
+/// they were).
+const LOG: &str = "audio2rig_daemon::daemon";
+
 /// Starts a worker of `task` with `slots` slots on the daemon's queue; its end is logged.
 pub fn spawn_worker<T: Task>(
     h: &Handle,
@@ -37,8 +41,8 @@ pub fn spawn_worker<T: Task>(
         let name = T::KIND;
         match run.await {
             Ok(Ok(())) => {}
-            Ok(Err(e)) => error!(worker = name.as_str(), "worker stopped: {e}"),
-            Err(e) => error!(worker = name.as_str(), "worker failed: {e}"),
+            Ok(Err(e)) => error!(target: LOG, worker = name.as_str(), "worker stopped: {e}"),
+            Err(e) => error!(target: LOG, worker = name.as_str(), "worker failed: {e}"),
         }
     });
 }
@@ -59,7 +63,7 @@ pub async fn blocking<R: Send + 'static>(
                 .unwrap_or_else(|| "unknown panic".into()),
             Err(e) => e.to_string(),
         };
-        error!("{what} panicked: {message}");
+        error!(target: LOG, "{what} panicked: {message}");
         format!("{what} panicked: {message}")
     })
 }

@@ -17,6 +17,10 @@ use crate::service::scheduler::{data_hash, dataset, trained_hashes};
 use crate::service::state::Handle;
 use crate::show::takes::{self, Found};
 
+/// The log target this code had before daemon/src was split into folders (log lines stay as
+/// they were).
+const LOG: &str = "audio2rig_daemon::scheduler";
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Mode {
@@ -192,7 +196,7 @@ async fn train(h: Handle, ctx: JobContext, p: TrainPayload) -> Result<serde_json
             Ok(b) => Some(b),
             Err(audio2rig_jobs::Error::NoActiveModel { .. }) => None,
             Err(e) => {
-                warn!("cannot load the active model, training from scratch: {e}");
+                warn!(target: LOG, "cannot load the active model, training from scratch: {e}");
                 None
             }
         },
@@ -307,9 +311,9 @@ async fn train(h: Handle, ctx: JobContext, p: TrainPayload) -> Result<serde_json
         .prune(&p.character, h.config.training.keep_versions)
         .await
     {
-        warn!("cannot prune old models: {e}");
+        warn!(target: LOG, "cannot prune old models: {e}");
     }
-    info!(
+    info!(target: LOG,
         version = info.version,
         skill = trained.skill,
         seconds = started.elapsed().as_secs_f64(),
