@@ -5,7 +5,7 @@
 //! - idle CPU and memory while watching 10,000 shot folders, and how long startup took.
 //!
 //! `cargo bench -p audio2rig --bench daemon` (`-- --quick` for 10 drops and a 5 s idle window).
-//! The model is the one `engine.rs` trains (see docs/daemon.md).
+//! The model is the one `service/engine.rs` trains (see docs/daemon.md).
 
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::{SocketAddr, TcpStream};

@@ -227,7 +227,7 @@ def test_reads_the_rust_fixture():
 
 def make_python_fixture(out: Path) -> None:
     """The hooks' side of the exchange: what `reads_the_python_fixture` in the Rust side's
-    daemon/src/keys_cmd.rs checks. Deterministic, so the committed copy can be compared."""
+    daemon/src/commands/keys.rs checks. Deterministic, so the committed copy can be compared."""
     out.mkdir(parents=True, exist_ok=True)
     fps, start, end = 25.0, 101, 150
     jaw_keys = [

@@ -1,5 +1,5 @@
 """The folder conventions (docs/design.md, "Folders"), as patterns relative to the show root (the
-Rust side's `daemon/src/layout.rs`; the same defaults and the same placeholders).
+Rust side's `daemon/src/show/layout.rs`; the same defaults and the same placeholders).
 
 ```
 <root>/{seq}/{shot}/publish/anim/{character}/v{version}/   publish.json, anim.json, audio.wav
