@@ -15,8 +15,12 @@ use notify::RecursiveMode;
 use notify::event::{AccessKind, EventKind};
 use tokio::sync::mpsc;
 
-use crate::config::Watcher;
-use crate::layout::{Layout, PUBLISH_FILE};
+use crate::service::config::Watcher;
+use crate::show::layout::{Layout, PUBLISH_FILE};
+
+/// The log target this code had before daemon/src was split into folders (log lines stay as
+/// they were).
+const LOG: &str = "audio2rig_daemon::watch";
 
 /// What the watcher reports.
 #[derive(Debug)]
@@ -313,16 +317,19 @@ pub fn scan_all(layouts: &[Layout], options: ScanOptions) -> Scan {
                 continue;
             };
             let wavs = wavs_in(&dir);
-            let out =
-                crate::confine::Dir::open(&roots, &layout.result_dir(&addr.seq, &addr.shot), false)
-                    .ok();
+            let out = crate::service::confine::Dir::open(
+                &roots,
+                &layout.result_dir(&addr.seq, &addr.shot),
+                false,
+            )
+            .ok();
             if options.sweep
                 && let Some(out) = &out
             {
                 scan.swept += out.sweep_temps();
             }
             for wav in &wavs {
-                let name = crate::drops::drop_name(wav);
+                let name = crate::service::drops::drop_name(wav);
                 let present = out.as_ref().is_some_and(|out| {
                     out.exists(&format!("{name}.error.json"))
                         || (out.exists(&format!("{name}.keys.json"))
@@ -359,7 +366,7 @@ pub fn scan_folder(layouts: &[Layout], dir: &Path) -> Vec<Target> {
     while let Some((d, depth)) = stack.pop() {
         visited += 1;
         if visited > 100_000 {
-            tracing::warn!(dir = %dir.display(), "stopped scanning a new folder after 100000 folders; the reconciliation scan covers the rest");
+            tracing::warn!(target: LOG, dir = %dir.display(), "stopped scanning a new folder after 100000 folders; the reconciliation scan covers the rest");
             break;
         }
         let Ok(entries) = std::fs::read_dir(&d) else {

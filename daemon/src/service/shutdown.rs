@@ -1,9 +1,13 @@
 //! Graceful shutdown, as in mini-redis: every task holds a [`Shutdown`] and stops when it fires.
-//! Only [`crate::daemon::Daemon::stop`] fires it: `daemon::run` calls that on the first SIGINT or
+//! Only [`crate::service::daemon::Daemon::stop`] fires it: `daemon::run` calls that on the first SIGINT or
 //! SIGTERM ([`signal`]), and the demo when it is done with the daemon. A component that fails
 //! does not: a job worker that stops is logged, and the rest of the daemon runs on.
 
 use tokio_util::sync::CancellationToken;
+
+/// The log target this code had before daemon/src was split into folders (log lines stay as
+/// they were).
+const LOG: &str = "audio2rig_daemon::shutdown";
 
 /// A cheap, cloneable shutdown signal.
 #[derive(Debug, Clone, Default)]
@@ -40,7 +44,7 @@ pub async fn signal() -> &'static str {
         let mut term = match signal(SignalKind::terminate()) {
             Ok(s) => s,
             Err(e) => {
-                tracing::warn!("cannot listen for SIGTERM: {e}");
+                tracing::warn!(target: LOG, "cannot listen for SIGTERM: {e}");
                 let _ = tokio::signal::ctrl_c().await;
                 return "SIGINT";
             }

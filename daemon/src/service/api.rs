@@ -39,10 +39,15 @@ use base64::Engine as _;
 use serde::Deserialize;
 use tracing::{info, warn};
 
-use crate::confine::{self, ConfineError};
-use crate::daemon::Handle;
-use crate::engine::{self, InferRequest};
-use crate::metrics::inc;
+use crate::service::confine::{self, ConfineError};
+use crate::service::engine::{self, InferRequest};
+use crate::service::prometheus::inc;
+use crate::service::state::Handle;
+use crate::show::character;
+
+/// The log target this code had before daemon/src was split into folders (log lines stay as
+/// they were).
+const LOG: &str = "audio2rig_daemon::api";
 
 /// The largest request body (a WAV, or a JSON request with the WAV in base64).
 pub const MAX_BODY: usize = 256 * 1024 * 1024;
@@ -69,7 +74,7 @@ pub async fn serve(handle: Handle, listener: tokio::net::TcpListener) {
                 Ok((stream, _)) => stream,
                 Err(e) => {
                     // EMFILE and the like: wait a little rather than spin.
-                    warn!("the API cannot accept a connection: {e}");
+                    warn!(target: LOG, "the API cannot accept a connection: {e}");
                     tokio::time::sleep(std::time::Duration::from_millis(200)).await;
                     continue;
                 }
@@ -95,7 +100,7 @@ pub async fn serve(handle: Handle, listener: tokio::net::TcpListener) {
                 tokio::select! {
                     r = conn.as_mut() => {
                         if let Err(e) = r {
-                            tracing::debug!("API connection: {e}");
+                            tracing::debug!(target: LOG, "API connection: {e}");
                         }
                         return;
                     }
@@ -108,7 +113,7 @@ pub async fn serve(handle: Handle, listener: tokio::net::TcpListener) {
                         let quiet = started.elapsed().as_millis() as u64
                             - last.load(Ordering::Relaxed).min(started.elapsed().as_millis() as u64);
                         if quiet >= idle_timeout.as_millis() as u64 {
-                            tracing::debug!("closing an idle API connection");
+                            tracing::debug!(target: LOG, "closing an idle API connection");
                             return;
                         }
                     }
@@ -328,7 +333,7 @@ async fn health() -> impl IntoResponse {
 }
 
 async fn status(State(h): State<Handle>) -> Result<Response, ApiError> {
-    let report = crate::status::of_daemon(&h)
+    let report = crate::service::status::of_daemon(&h)
         .await
         .map_err(|e| ApiError(StatusCode::SERVICE_UNAVAILABLE, e.to_string()))?;
     Ok(axum::Json(report).into_response())
@@ -407,7 +412,7 @@ fn shot_results(
             let path = dir.path().join(&file);
             if let Some(name) = file.strip_suffix(".keys.json") {
                 // `<name>.vNNN.keys.json` are the older versions of `<name>.keys.json`.
-                if crate::layout::split_result_version(name).is_some() {
+                if crate::show::layout::split_result_version(name).is_some() {
                     continue;
                 }
                 let summary = dir
@@ -524,7 +529,7 @@ async fn preview(
         }
         Err(e) => {
             inc(&h.metrics.preview_errors);
-            info!(status = %e.0, "preview refused: {}", e.1);
+            info!(target: LOG, status = %e.0, "preview refused: {}", e.1);
             e.into_response()
         }
     }
@@ -647,46 +652,50 @@ async fn preview_inner(
     Ok(([(header::CONTENT_TYPE, "application/json")], keys).into_response())
 }
 
-/// The character of a WAV inside a shot: that shot's only published character, else the default.
+/// The character of a WAV (inside a shot, when `place` is): the shared resolver's
+/// [`character::Rules::PREVIEW`].
 fn guess_character(h: &Handle, place: Option<&(usize, PathBuf)>) -> Result<String, ApiError> {
-    if let Some((root, path)) = place {
+    let shot = place.and_then(|(root, path)| {
         let layout = &h.layouts[*root];
-        let shot = layout
+        layout
             .parse_drop_dir(path)
             .map(|a| (a.seq, a.shot))
-            .or_else(|| layout.parse_publish_dir(path).map(|a| (a.seq, a.shot)));
-        if let Some((seq, shot)) = shot {
-            let published: Vec<String> = h
-                .shot_characters(*root, &seq, &shot)
-                .into_iter()
-                .filter(|c| h.character(c).is_some())
-                .collect();
-            match published.as_slice() {
-                [one] => return Ok(one.clone()),
-                [] => {}
-                many => {
-                    return Err(bad(format!(
-                        "ambiguous: shot {seq}/{shot} has {}; say which with \"character\"",
-                        many.join(" and ")
-                    )));
-                }
-            }
-        }
-    }
-    if let Some(d) = &h.config.default_character {
-        return Ok(d.clone());
-    }
-    match h.config.characters.keys().collect::<Vec<_>>().as_slice() {
-        [one] => Ok((*one).clone()),
-        _ => Err(bad("say which character with \"character\"")),
-    }
+            .or_else(|| layout.parse_publish_dir(path).map(|a| (a.seq, a.shot)))
+            .map(|(seq, shot)| {
+                let published = h.shot_characters(*root, &seq, &shot);
+                (seq, shot, published)
+            })
+    });
+    let clues = character::Clues {
+        named: None,
+        shot: shot
+            .as_ref()
+            .map(|(seq, shot, published)| (seq.as_str(), shot.as_str(), published.clone())),
+    };
+    character::resolve(
+        &clues,
+        &h.config.characters,
+        h.config.default_character.as_deref(),
+        character::Rules::PREVIEW,
+    )
+    .map_err(|why| match why {
+        character::Unresolved::Ambiguous {
+            seq,
+            shot,
+            characters,
+        } => bad(format!(
+            "ambiguous: shot {seq}/{shot} has {}; say which with \"character\"",
+            characters.join(" and ")
+        )),
+        _ => bad("say which character with \"character\""),
+    })
 }
 
 async fn metrics(State(h): State<Handle>) -> Response {
     use std::fmt::Write as _;
     let mut out = String::new();
     h.metrics.render(&mut out);
-    if let Ok(report) = crate::status::of_daemon(&h).await {
+    if let Ok(report) = crate::service::status::of_daemon(&h).await {
         let _ = writeln!(
             out,
             "# HELP audio2rig_queue_jobs Jobs waiting or running, by kind and state.\n# TYPE audio2rig_queue_jobs gauge"
