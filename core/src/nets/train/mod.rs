@@ -11,6 +11,7 @@ mod augment;
 mod concurrent;
 mod fit;
 mod losses;
+mod members;
 mod part;
 mod probe;
 mod validate;
@@ -21,8 +22,8 @@ use std::time::Instant;
 use tch::{Device, Tensor};
 
 use super::bundle::{
-    Bundle, BundleHeader, FORMAT, FORMAT_VERSION, FitReport, ManifestEntry, ParentRef, SkippedPart,
-    TrainingSummary,
+    Bundle, BundleHeader, FORMAT, FORMAT_VERSION, FitReport, ManifestEntry, ParentRef, PartHeader,
+    SkippedPart, TrainingSummary,
 };
 use super::config::TrainConfig;
 use super::features::{self, FeatureNorm};
@@ -115,48 +116,8 @@ pub fn train(input: &TrainInput, progress: &mut dyn Progress) -> Result<Bundle> 
     }
     seed_everything(config);
 
-    // Audio features once per take, normalised with the statistics of every take (or the
-    // parent's).
-    let rate = config.features.rate;
-    let raw_features = takes
-        .iter()
-        .map(|t| features::take_features(t, rate, config.features.floor))
-        .collect::<Result<Vec<_>>>()?;
-    let bands = crate::audio::MelConfig::default().n_mels;
-    let norm = match input.parent {
-        Some(p) => p.header.features.clone(),
-        None => {
-            let train_feats: Vec<&[f32]> =
-                raw_features.iter().filter_map(|f| f.as_deref()).collect();
-            if train_feats.is_empty() {
-                FeatureNorm {
-                    rate,
-                    floor: config.features.floor,
-                    per_take: false,
-                    bands,
-                    mean: vec![0.0; bands],
-                    std: vec![1.0; bands],
-                }
-            } else {
-                let mut norm = FeatureNorm::fit(&train_feats, bands, rate, config.features.floor)?;
-                norm.per_take = config.features.per_take;
-                norm
-            }
-        }
-    };
-    let feature_tensors: Vec<Option<Tensor>> = raw_features
-        .into_iter()
-        .zip(takes)
-        .map(|(f, take)| {
-            f.map(|mut f| {
-                norm.apply(&mut f);
-                Tensor::from_slice(&f)
-                    .view([(take.frame_count() * rate) as i64, bands as i64])
-                    .to_device(input.device)
-            })
-        })
-        .collect();
-
+    let (norm, feature_tensors) = take_features(input)?;
+    let (rate, bands) = (norm.rate, norm.bands);
     let with_audio: Vec<usize> = (0..takes.len())
         .filter(|&i| feature_tensors[i].is_some())
         .collect();
@@ -179,54 +140,14 @@ pub fn train(input: &TrainInput, progress: &mut dyn Progress) -> Result<Bundle> 
     let mut skipped = Vec::new();
     let mut part_training = Vec::new();
     for part in &input.character.parts {
-        let members: Vec<&String> = all_channels
-            .iter()
-            .filter(|c| {
-                input
-                    .character
-                    .part_of(c)
-                    .is_some_and(|p| p.name == part.name)
-            })
-            .collect();
-        let channels: Vec<String> = members
-            .iter()
-            .filter(|c| moving.contains(c))
-            .map(|c| (*c).clone())
-            .collect();
-        let constants: BTreeMap<String, f64> = members
-            .iter()
-            .filter(|c| !moving.contains(c))
-            .map(|c| ((*c).clone(), channel_mean(takes, c)))
-            .collect();
-        let largest_std = channels
-            .iter()
-            .map(|c| channel_std(takes, c))
-            .fold(0.0, f64::max);
-        if channels.is_empty() || largest_std < config.min_part_std {
-            let reason = if members.is_empty() {
-                "no channel of the data belongs to the part".to_string()
-            } else if channels.is_empty() {
-                format!("none of its {} channels moves in the data", members.len())
-            } else {
-                format!(
-                    "its {} moving channel(s) barely move (largest std {largest_std:.4} < \
-                     min_part_std {}); held at their mean",
-                    channels.len(),
-                    config.min_part_std
-                )
-            };
-            let mut constants = constants;
-            for c in &channels {
-                constants.insert(c.clone(), channel_mean(takes, c));
+        let (channels, constants) = match part_channels(input, &part.name, &all_channels, &moving) {
+            Ok(split) => split,
+            Err(skip) => {
+                progress.message(&format!("part {}: skipped ({})", part.name, skip.reason));
+                skipped.push(skip);
+                continue;
             }
-            progress.message(&format!("part {}: skipped ({reason})", part.name));
-            skipped.push(SkippedPart {
-                name: part.name.clone(),
-                reason,
-                constants,
-            });
-            continue;
-        }
+        };
         let part_started = Instant::now();
         let parent_part = input.parent.and_then(|p| {
             p.header
@@ -267,6 +188,88 @@ pub fn train(input: &TrainInput, progress: &mut dyn Progress) -> Result<Bundle> 
         )));
     }
 
+    let trained = Trained {
+        parts,
+        blobs,
+        skipped,
+        training: TrainingSummary {
+            seconds: started.elapsed().as_secs_f64(),
+            parts: part_training,
+            incremental: input.parent.is_some(),
+        },
+    };
+    assemble(input, norm, &holdouts, trained)
+}
+
+/// A part's moving channels and the constants of its still ones, or why it is skipped (none
+/// moves, or they barely move: held at their mean).
+fn part_channels(
+    input: &TrainInput,
+    part: &str,
+    all_channels: &[String],
+    moving: &[String],
+) -> std::result::Result<(Vec<String>, BTreeMap<String, f64>), SkippedPart> {
+    let (config, takes) = (&input.config, input.takes);
+    let members: Vec<&String> = all_channels
+        .iter()
+        .filter(|c| input.character.part_of(c).is_some_and(|p| p.name == part))
+        .collect();
+    let channels: Vec<String> = members
+        .iter()
+        .filter(|c| moving.contains(c))
+        .map(|c| (*c).clone())
+        .collect();
+    let constants: BTreeMap<String, f64> = members
+        .iter()
+        .filter(|c| !moving.contains(c))
+        .map(|c| ((*c).clone(), channel_mean(takes, c)))
+        .collect();
+    let largest_std = channels
+        .iter()
+        .map(|c| channel_std(takes, c))
+        .fold(0.0, f64::max);
+    if channels.is_empty() || largest_std < config.min_part_std {
+        let reason = if members.is_empty() {
+            "no channel of the data belongs to the part".to_string()
+        } else if channels.is_empty() {
+            format!("none of its {} channels moves in the data", members.len())
+        } else {
+            format!(
+                "its {} moving channel(s) barely move (largest std {largest_std:.4} < \
+                 min_part_std {}); held at their mean",
+                channels.len(),
+                config.min_part_std
+            )
+        };
+        let mut constants = constants;
+        for c in &channels {
+            constants.insert(c.clone(), channel_mean(takes, c));
+        }
+        return Err(SkippedPart {
+            name: part.to_string(),
+            reason,
+            constants,
+        });
+    }
+    Ok((channels, constants))
+}
+
+/// What the parts' training made.
+struct Trained {
+    parts: Vec<PartHeader>,
+    blobs: Vec<Vec<u8>>,
+    skipped: Vec<SkippedPart>,
+    training: TrainingSummary,
+}
+
+/// The bundle: its header (the manifest of the takes, the config, the parts) and the weights.
+fn assemble(
+    input: &TrainInput,
+    norm: FeatureNorm,
+    holdouts: &[usize],
+    trained: Trained,
+) -> Result<Bundle> {
+    let (config, takes) = (&input.config, input.takes);
     let manifest = takes
         .iter()
         .enumerate()
@@ -291,21 +294,63 @@ pub fn train(input: &TrainInput, progress: &mut dyn Progress) -> Result<Bundle> 
             created_at: crate::formats::publish::rfc3339_utc(std::time::SystemTime::now()),
             character: input.character.clone(),
             config: config.clone(),
-            fps,
+            fps: takes[0].fps,
             features: norm,
-            parts,
-            skipped_parts: skipped,
+            parts: trained.parts,
+            skipped_parts: trained.skipped,
             manifest,
-            training: TrainingSummary {
-                seconds: started.elapsed().as_secs_f64(),
-                parts: part_training,
-                incremental: input.parent.is_some(),
-            },
+            training: trained.training,
         },
-        blobs,
+        blobs: trained.blobs,
     };
     bundle.header.id = bundle.compute_id()?;
     Ok(bundle)
+}
+
+/// Audio features once per take (`None` for a take without audio), normalised with the
+/// statistics of every take (or the parent's).
+fn take_features(input: &TrainInput) -> Result<(FeatureNorm, Vec<Option<Tensor>>)> {
+    let (config, takes) = (&input.config, input.takes);
+    let rate = config.features.rate;
+    let raw_features = takes
+        .iter()
+        .map(|t| features::take_features(t, rate, config.features.floor))
+        .collect::<Result<Vec<_>>>()?;
+    let bands = crate::audio::MelConfig::default().n_mels;
+    let norm = match input.parent {
+        Some(p) => p.header.features.clone(),
+        None => {
+            let train_feats: Vec<&[f32]> =
+                raw_features.iter().filter_map(|f| f.as_deref()).collect();
+            if train_feats.is_empty() {
+                FeatureNorm {
+                    rate,
+                    floor: config.features.floor,
+                    per_take: false,
+                    bands,
+                    mean: vec![0.0; bands],
+                    std: vec![1.0; bands],
+                }
+            } else {
+                let mut norm = FeatureNorm::fit(&train_feats, bands, rate, config.features.floor)?;
+                norm.per_take = config.features.per_take;
+                norm
+            }
+        }
+    };
+    let feature_tensors: Vec<Option<Tensor>> = raw_features
+        .into_iter()
+        .zip(takes)
+        .map(|(f, take)| {
+            f.map(|mut f| {
+                norm.apply(&mut f);
+                Tensor::from_slice(&f)
+                    .view([(take.frame_count() * rate) as i64, bands as i64])
+                    .to_device(input.device)
+            })
+        })
+        .collect();
+    Ok((norm, feature_tensors))
 }
 
 fn seed_everything(config: &TrainConfig) {

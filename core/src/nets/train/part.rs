@@ -10,28 +10,23 @@
 
 use std::collections::BTreeMap;
 
-use tch::{Device, Kind, Tensor, nn};
+use tch::{Kind, Tensor};
 
-use super::augment::{augment, band_gain, degrade_curve};
 use super::fit::{FitPlan, fit};
-use super::losses::{channel_weights, correlation_loss, normalised_skill};
+use super::losses::normalised_skill;
 use super::probe::emotion_probe;
 use super::validate::{HeldOut, held_out_metrics};
-use super::{Net, PartContext, Progress, concurrent, hash_name, seed_draws};
+use super::{Net, PartContext, Progress, hash_name, members, seed_draws};
 use crate::Result;
 use crate::dataset::Take;
 use crate::infer::{PartDense, dense_from_outputs};
 use crate::metrics;
-use crate::nets::audio_net::AudioNet;
 use crate::nets::bundle::{
-    Bundle, EmotionPoses, FitReport, KeySource, PartHeader, PartMetrics, PartNets, PartTraining,
-    SlopeSource,
+    Bundle, EmotionPoses, EmotionProbe, FitReport, KeySource, PartHeader, PartMetrics, PartNets,
+    PartTraining, SlopeSource,
 };
-use crate::nets::config::{KeyLoss, KeyTraining, Schedule, TrainConfig};
-use crate::nets::cvae::Cvae;
+use crate::nets::config::{KeyTraining, Schedule};
 use crate::nets::data::{self, Rng, TakeTensors};
-use crate::nets::dropout::{self, Dropout};
-use crate::nets::key_net::KeyNet;
 
 pub(super) fn train_part(
     ctx: &PartContext,
@@ -48,25 +43,7 @@ pub(super) fn train_part(
         ),
         None => normalisation(ctx.takes, &channels),
     };
-    let mut tensors: Vec<TakeTensors> = ctx
-        .takes
-        .iter()
-        .zip(ctx.features)
-        .map(|(take, f)| {
-            data::take_tensors(
-                take,
-                f.as_ref(),
-                &data::condition(ctx.character, &take.emotion),
-                &data::PartTargets {
-                    channels: &channels,
-                    mean: &mean,
-                    std: &std,
-                    key_sigma: config.keys.sigma,
-                },
-                ctx.device,
-            )
-        })
-        .collect();
+    let mut tensors = part_tensors(ctx, &channels, &mean, &std);
 
     // Every part's weights start from the run's seed, so that a part's initial weights do not
     // depend on how much the parts trained before it drew.
@@ -85,27 +62,15 @@ pub(super) fn train_part(
     };
     let mut rng = Rng(config.seed ^ 0x5EED_0000 ^ hash_name(ctx.part));
 
-    let cvae_report = train_cvae(
+    let (cvae_report, recon_skill) = cvae_stage(
         ctx,
-        &nets,
-        &tensors,
+        &mut nets,
+        &mut tensors,
+        &std,
         epochs(&config.cvae.schedule),
         &mut rng,
         progress,
     )?;
-    nets.cvae_vs.freeze();
-    tch::no_grad(|| {
-        for t in &mut tensors {
-            let (mu, _) = nets.cvae.encode(&t.values, &t.cond);
-            t.latent = Some(mu);
-        }
-    });
-    let recon_skill = tch::no_grad(|| {
-        let x = Tensor::cat(&tensors.iter().map(|t| &t.values).collect::<Vec<_>>(), 0);
-        let c = Tensor::cat(&tensors.iter().map(|t| &t.cond).collect::<Vec<_>>(), 0);
-        let (mu, _) = nets.cvae.encode(&x, &c);
-        normalised_skill(&nets.cvae.decode(&mu, &c), &x, &std)
-    });
     let poses = emotion_poses(&tensors, n_cond, &mean, &std)?;
 
     let mut header = PartHeader {
@@ -128,44 +93,18 @@ pub(super) fn train_part(
         },
     };
     let holdouts = ctx.holdouts;
-    let mut audio_reports = Vec::new();
-    let mut keys_report = None;
+    let (mut audio_reports, mut keys_report) = (Vec::new(), None);
     if !holdouts.is_empty() {
-        let data = MemberData::new(ctx, &tensors, &header.std);
         let keynet = trains_keynet(config.keys.train, ctx.takes);
-        let (audio_epochs, key_epochs) = (
+        (audio_reports, keys_report) = members::train_audio_nets(
+            ctx,
+            &nets,
+            &tensors,
+            &header.std,
             epochs(&config.audio.schedule),
-            epochs(&config.keys.schedule),
-        );
-        // Each job gets its own copy of the networks it trains (and of the frozen C-VAE).
-        let mut jobs: Vec<concurrent::Job<Trained>> = Vec::new();
-        for (k, &held) in holdouts.iter().enumerate() {
-            let (data, own) = (data.shallow_clone(), MemberNets::copy(ctx, &nets, k)?);
-            jobs.push(Box::new(move |p: &mut dyn Progress| {
-                let report = data.member(&own, k, held, audio_epochs, p)?;
-                Ok(Trained::Member(report, own.vs))
-            }));
-        }
-        if keynet {
-            let (data, mut rng) = (data.shallow_clone(), rng.clone());
-            let (vs, keys) = own_keynet(ctx, &nets)?;
-            jobs.push(Box::new(move |p: &mut dyn Progress| {
-                let report = data.keynet(&keys, &vs, key_epochs, &mut rng, p)?;
-                Ok(Trained::KeyNet(report, vs))
-            }));
-        }
-        for trained in concurrent::run(jobs, super::threads(config), progress)? {
-            match trained {
-                Trained::Member(report, vs) => {
-                    copy_into(&nets.audio_vs, &vs);
-                    audio_reports.push(report);
-                }
-                Trained::KeyNet(report, vs) => {
-                    copy_into(&nets.keys_vs, &vs);
-                    keys_report = Some(report);
-                }
-            }
-        }
+            keynet.then(|| (epochs(&config.keys.schedule), &rng)),
+            progress,
+        )?;
         header.has_audio_net = true;
         header.has_key_net = keynet;
         score_held_out(ctx, &nets, &mut header, &tensors, holdouts, progress);
@@ -176,22 +115,7 @@ pub(super) fn train_part(
             ctx.part
         ));
     }
-    // The probe draws from its own seed: its classifier and samples must not move when a
-    // network's training changes how many numbers it drew.
-    seed_draws(config, ctx.part, 0x0E40_7000);
-    let probe_take = holdouts.first().copied().unwrap_or(tensors.len() - 1);
-    header.metrics.emotion = emotion_probe(&nets, &tensors, probe_take, ctx)?;
-    if let Some(e) = &header.metrics.emotion {
-        progress.message(&format!(
-            "part {}: emotion probe over {}: classifier on real held-out frames {:.1} %, on \
-             decoded prior samples {:.1} %, on swapped-emotion decodes {:.1} %",
-            ctx.part,
-            e.emotions.join("/"),
-            100.0 * e.real_accuracy,
-            100.0 * e.prior_accuracy,
-            100.0 * e.swapped_accuracy
-        ));
-    }
+    header.metrics.emotion = probe_stage(ctx, &nets, &tensors, progress)?;
     let blobs = nets.save(header.has_audio_net, header.has_key_net)?;
     Ok((
         header,
@@ -206,6 +130,29 @@ pub(super) fn train_part(
             from_parent: parent.is_some(),
         },
     ))
+}
+
+/// The part's tensors of every take.
+fn part_tensors(
+    ctx: &PartContext,
+    channels: &[String],
+    mean: &[f64],
+    std: &[f64],
+) -> Vec<TakeTensors> {
+    let targets = data::PartTargets {
+        channels,
+        mean,
+        std,
+        key_sigma: ctx.config.keys.sigma,
+    };
+    ctx.takes
+        .iter()
+        .zip(ctx.features)
+        .map(|(take, f)| {
+            let cond = data::condition(ctx.character, &take.emotion);
+            data::take_tensors(take, f.as_ref(), &cond, &targets, ctx.device)
+        })
+        .collect()
 }
 
 /// Per channel, the mean and standard deviation over every take that has it (values are
@@ -275,6 +222,60 @@ fn train_cvae(
     )
 }
 
+/// The C-VAE on every take, then frozen; each take's latent mean; the C-VAE's rebuild skill on
+/// the training takes.
+fn cvae_stage(
+    ctx: &PartContext,
+    nets: &mut PartNets,
+    tensors: &mut [TakeTensors],
+    std: &[f64],
+    epochs: usize,
+    rng: &mut Rng,
+    progress: &mut dyn Progress,
+) -> Result<(FitReport, f64)> {
+    let report = train_cvae(ctx, nets, tensors, epochs, rng, progress)?;
+    nets.cvae_vs.freeze();
+    tch::no_grad(|| {
+        for t in tensors.iter_mut() {
+            let (mu, _) = nets.cvae.encode(&t.values, &t.cond);
+            t.latent = Some(mu);
+        }
+    });
+    let recon_skill = tch::no_grad(|| {
+        let x = Tensor::cat(&tensors.iter().map(|t| &t.values).collect::<Vec<_>>(), 0);
+        let c = Tensor::cat(&tensors.iter().map(|t| &t.cond).collect::<Vec<_>>(), 0);
+        let (mu, _) = nets.cvae.encode(&x, &c);
+        normalised_skill(&nets.cvae.decode(&mu, &c), &x, std)
+    });
+    Ok((report, recon_skill))
+}
+
+/// The emotion probe (where the data has several emotions), on the first held-out take.
+fn probe_stage(
+    ctx: &PartContext,
+    nets: &PartNets,
+    tensors: &[TakeTensors],
+    progress: &mut dyn Progress,
+) -> Result<Option<EmotionProbe>> {
+    // The probe draws from its own seed: its classifier and samples must not move when a
+    // network's training changes how many numbers it drew.
+    seed_draws(ctx.config, ctx.part, 0x0E40_7000);
+    let probe_take = ctx.holdouts.first().copied().unwrap_or(tensors.len() - 1);
+    let probe = emotion_probe(nets, tensors, probe_take, ctx)?;
+    if let Some(e) = &probe {
+        progress.message(&format!(
+            "part {}: emotion probe over {}: classifier on real held-out frames {:.1} %, on \
+             decoded prior samples {:.1} %, on swapped-emotion decodes {:.1} %",
+            ctx.part,
+            e.emotions.join("/"),
+            100.0 * e.real_accuracy,
+            100.0 * e.prior_accuracy,
+            100.0 * e.swapped_accuracy
+        ));
+    }
+    Ok(probe)
+}
+
 /// The emotion-conditioned mean pose a channel that does not follow the audio holds: per channel
 /// a least-squares fit of the values on the emotion weights over every training frame, so that
 /// the neutral pose is the mean of the unlabelled frames and each emotion's moves it as the takes
@@ -321,263 +322,6 @@ fn emotion_poses(
                 })
                 .collect(),
         })
-    }
-}
-
-/// What a job trained: its report and the variables it trained.
-enum Trained {
-    Member(FitReport, nn::VarStore),
-    KeyNet(FitReport, nn::VarStore),
-}
-
-/// An AudioNet member on a variable store of its own (under the same names as in the part's
-/// ensemble, its weights copied from there), with a frozen copy of the part's C-VAE.
-struct MemberNets {
-    vs: nn::VarStore,
-    audio: AudioNet,
-    _cvae_vs: nn::VarStore,
-    cvae: Cvae,
-}
-
-impl MemberNets {
-    fn copy(ctx: &PartContext, nets: &PartNets, k: usize) -> Result<Self> {
-        let cfg = ctx.config;
-        let channels = nets.cvae.channels;
-        let mut vs = nn::VarStore::new(ctx.device);
-        let root = match nets.audio.members.len() {
-            1 => vs.root(),
-            _ => vs.root() / format!("m{k}"),
-        };
-        let audio = AudioNet::new(
-            &root,
-            ctx.bands as i64,
-            cfg.cvae.latent,
-            channels,
-            &cfg.audio,
-        );
-        vs.copy(&nets.audio_vs)?;
-        let mut cvae_vs = nn::VarStore::new(ctx.device);
-        let cvae = Cvae::new(&cvae_vs.root(), channels, nets.cvae.cond, &cfg.cvae);
-        cvae_vs.copy(&nets.cvae_vs)?;
-        cvae_vs.freeze();
-        Ok(MemberNets {
-            vs,
-            audio,
-            _cvae_vs: cvae_vs,
-            cvae,
-        })
-    }
-}
-
-/// KeyNet on a variable store of its own, its weights copied from the part's.
-fn own_keynet(ctx: &PartContext, nets: &PartNets) -> Result<(nn::VarStore, KeyNet)> {
-    let mut vs = nn::VarStore::new(ctx.device);
-    let channels = nets.cvae.channels;
-    let keys = KeyNet::new(&vs.root(), ctx.bands as i64, channels, &ctx.config.keys);
-    vs.copy(&nets.keys_vs)?;
-    Ok((vs, keys))
-}
-
-/// Copies `src`'s variables into the same names of `dst`.
-fn copy_into(dst: &nn::VarStore, src: &nn::VarStore) {
-    let targets = dst.variables();
-    tch::no_grad(|| {
-        for (name, value) in src.variables() {
-            if let Some(t) = targets.get(&name) {
-                t.shallow_clone().copy_(&value);
-            }
-        }
-    });
-}
-
-/// What every AudioNet member and KeyNet train on: the takes with audio, in chunks. Its tensors
-/// are shallow copies, one set per job's thread.
-struct MemberData<'a> {
-    config: &'a TrainConfig,
-    part: &'a str,
-    rate: usize,
-    device: Device,
-    tensors: Vec<TakeTensors>,
-    weights: Tensor,
-    gain_band: Tensor,
-}
-
-impl<'a> MemberData<'a> {
-    fn new(ctx: &'a PartContext<'a>, tensors: &[TakeTensors], std: &[f64]) -> Self {
-        MemberData {
-            config: ctx.config,
-            part: ctx.part,
-            rate: ctx.rate,
-            device: ctx.device,
-            tensors: tensors.iter().map(TakeTensors::shallow_clone).collect(),
-            weights: channel_weights(std, ctx.config.audio.channel_weight_power, ctx.device),
-            gain_band: band_gain(ctx),
-        }
-    }
-
-    fn shallow_clone(&self) -> Self {
-        MemberData {
-            tensors: self
-                .tensors
-                .iter()
-                .map(TakeTensors::shallow_clone)
-                .collect(),
-            weights: self.weights.shallow_clone(),
-            gain_band: self.gain_band.shallow_clone(),
-            ..*self
-        }
-    }
-
-    /// The takes with audio, but `held`.
-    fn takes_without(&self, held: Option<usize>) -> Vec<&TakeTensors> {
-        self.tensors
-            .iter()
-            .enumerate()
-            .filter(|&(i, t)| Some(i) != held && t.features.is_some())
-            .map(|(_, t)| t)
-            .collect()
-    }
-
-    /// Chunk length and steps per epoch over `takes` (at least `min_steps`, and 1).
-    fn steps(
-        takes: &[&TakeTensors],
-        chunk: usize,
-        batch: usize,
-        fraction: f64,
-        min_steps: usize,
-    ) -> (usize, usize) {
-        let shortest = takes.iter().map(|t| t.frames).min().unwrap_or(0);
-        let frames: usize = takes.iter().map(|t| t.frames).sum();
-        let len = chunk.min(shortest);
-        let steps = (frames as f64 / (len * batch).max(1) as f64 * fraction).ceil() as usize;
-        (len, steps.max(min_steps).max(1))
-    }
-
-    /// AudioNet member `k`, on every take with audio but `held`, against the C-VAE's latent and,
-    /// through its frozen decoder (and the head straight onto them, per `audio.output`), onto the
-    /// values.
-    fn member(
-        &self,
-        nets: &MemberNets,
-        k: usize,
-        held: usize,
-        epochs: usize,
-        progress: &mut dyn Progress,
-    ) -> Result<FitReport> {
-        let ac = &self.config.audio;
-        let takes = self.takes_without(Some(held));
-        let (len, steps) = Self::steps(&takes, ac.chunk, ac.batch, ac.epoch_fraction, ac.min_steps);
-        // Each member draws from its own seeds.
-        let salt = hash_name(self.part) ^ (k as u64) << 32;
-        let mut rng = Rng(self.config.seed ^ 0x0A0D_1000 ^ salt);
-        let drops = dropout::generator(self.config.seed ^ 0x0A0D_D409 ^ salt);
-        let (audio, cvae) = (&nets.audio, &nets.cvae);
-        let mut step = |rng: &mut Rng| {
-            let b = data::sample_batch(&takes, rng, ac.batch, len, self.rate);
-            let x = augment(&b.features, &ac.augment, &self.gain_band, rng);
-            let out = audio.forward(&x, &Dropout::On(&drops));
-            let mut loss = Tensor::zeros([], (Kind::Float, self.device));
-            if ac.latent_weight > 0.0
-                && let Some(lat) = &b.latent
-            {
-                loss = loss + (&out.latent - lat).square().mean(Kind::Float) * ac.latent_weight;
-            }
-            if ac.value_weight > 0.0 || ac.velocity_weight > 0.0 {
-                let dec = out.values(cvae, &b.cond);
-                let err = (&dec - &b.values).square() * &self.weights;
-                loss = loss + err.mean(Kind::Float) * ac.value_weight;
-                if ac.corr_weight > 0.0 {
-                    loss = loss + correlation_loss(&dec, &b.values) * ac.corr_weight;
-                }
-                if ac.velocity_weight > 0.0 && len > 1 {
-                    let l = len as i64;
-                    let dv = dec.narrow(1, 1, l - 1) - dec.narrow(1, 0, l - 1);
-                    let tv = b.values.narrow(1, 1, l - 1) - b.values.narrow(1, 0, l - 1);
-                    loss = loss
-                        + ((dv - tv).square() * &self.weights).mean(Kind::Float)
-                            * ac.velocity_weight;
-                }
-            }
-            loss
-        };
-        fit(
-            &nets.vs,
-            &FitPlan {
-                schedule: &ac.schedule,
-                epochs,
-                steps,
-                part: self.part,
-                net: Net::AudioNet,
-            },
-            &mut rng,
-            &mut step,
-            progress,
-        )
-    }
-
-    /// KeyNet on every take with audio: the truth curve made to look decoded as its curve input.
-    fn keynet(
-        &self,
-        keynet: &KeyNet,
-        vs: &nn::VarStore,
-        epochs: usize,
-        rng: &mut Rng,
-        progress: &mut dyn Progress,
-    ) -> Result<FitReport> {
-        let kc = &self.config.keys;
-        let takes = self.takes_without(None);
-        let (len, steps) = Self::steps(&takes, kc.chunk, kc.batch, kc.epoch_fraction, 1);
-        let pos_weight = Tensor::from_slice(&[kc.pos_weight as f32]).to_device(self.device);
-        let drops = dropout::generator(self.config.seed ^ 0x0CEF_D409 ^ hash_name(self.part));
-        let mut step = |rng: &mut Rng| {
-            let b = data::sample_batch(&takes, rng, kc.batch, len, self.rate);
-            let x = augment(&b.features, &kc.augment, &self.gain_band, rng);
-            let curve = degrade_curve(&b.values, &kc.curve_augment, rng);
-            let y = keynet.forward(&x, &curve, &Dropout::On(&drops));
-            let logit = y.select(-1, 0);
-            let key = match kc.loss {
-                KeyLoss::Bce => logit.binary_cross_entropy_with_logits(
-                    &b.key_soft,
-                    None::<&Tensor>,
-                    Some(&pos_weight),
-                    tch::Reduction::Mean,
-                ),
-                KeyLoss::Focal => {
-                    // CenterNet: -(1-p)^2 log p at keys, -(1-y)^4 p^2 log(1-p) elsewhere,
-                    // normalised by the number of keys.
-                    let p = logit.sigmoid();
-                    let pos = (-&p + 1.0).square() * logit.log_sigmoid() * &b.key_mask;
-                    let neg = (-&b.key_soft + 1.0).pow_tensor_scalar(4.0)
-                        * p.square()
-                        * (-&logit).log_sigmoid()
-                        * (-&b.key_mask + 1.0);
-                    -(pos + neg).sum(Kind::Float) / (b.key_mask.sum(Kind::Float) + 1.0)
-                }
-            };
-            // Every frame counts (KeyNet's slopes are read wherever a key lands), key frames
-            // four times as much.
-            let weight = &b.key_mask * 3.0 + 1.0;
-            let se =
-                (y.narrow(-1, 1, 2) - &b.slopes)
-                    .square()
-                    .sum_dim_intlist(-1, false, Kind::Float)
-                    * &weight;
-            let slope = se.sum(Kind::Float) / (weight.sum(Kind::Float) * 2.0);
-            key + slope * kc.slope_weight
-        };
-        fit(
-            vs,
-            &FitPlan {
-                schedule: &kc.schedule,
-                epochs,
-                steps,
-                part: self.part,
-                net: Net::KeyNet,
-            },
-            rng,
-            &mut step,
-            progress,
-        )
     }
 }
 
@@ -660,33 +404,7 @@ fn score_held_out(
             })
             .collect()
     });
-    // Per channel, the skill of the audio's curves pooled over the held-out takes, and their
-    // correlation take by take (a pooled correlation mixes the takes' offsets in, and a channel
-    // still in one take says nothing there).
-    let c = header.channels.len();
-    let mut channel_skill = Vec::with_capacity(c);
-    let mut channel_corr = Vec::with_capacity(c);
-    for ch in 0..c {
-        let (mut sse, mut sst) = (0.0, 0.0);
-        let mut corrs = Vec::new();
-        for (d, &h) in dense.iter().zip(holdouts) {
-            let (pred, truth) = (&d.values[ch], &tensors[h].raw[ch]);
-            sse += pred
-                .iter()
-                .zip(truth)
-                .map(|(p, t)| (p - t).powi(2))
-                .sum::<f64>();
-            sst += truth
-                .iter()
-                .map(|t| (t - header.mean[ch]).powi(2))
-                .sum::<f64>();
-            if metrics::std(truth) > metrics::CORR_MIN_STD {
-                corrs.push(metrics::pearson(pred, truth));
-            }
-        }
-        channel_skill.push(1.0 - sse / sst.max(1e-12));
-        channel_corr.push((!corrs.is_empty()).then(|| metrics::mean(&corrs)));
-    }
+    let (channel_skill, channel_corr) = channel_scores(header, &dense, tensors, holdouts);
     // A channel still on every held-out take has no evidence against the audio: it keeps it.
     header.fallback = header
         .channels
@@ -742,30 +460,72 @@ fn score_held_out(
         keys_scores.key_count_ratio,
     ));
     if !header.fallback.is_empty() {
-        let why: Vec<String> = header
-            .channels
-            .iter()
-            .zip(&header.metrics.channel_corr)
-            .filter(|(n, _)| header.fallback.contains(n))
-            .map(|(n, r)| format!("{n} ({:.3})", r.unwrap_or(f64::NAN)))
-            .collect();
-        let all = header.fallback.len() == header.channels.len();
-        progress.message(&format!(
-            "part {}: {} the audio does not predict ({} mean held-out correlation <= {}): {} the \
-             emotion-conditioned mean pose with few keys",
-            ctx.part,
-            if all {
-                "the whole part falls back:".to_string()
-            } else {
-                format!("{} of {} channels fall back:", header.fallback.len(), c)
-            },
-            why.join(", "),
-            ctx.config.audio.fallback_corr,
-            if all { "it holds" } else { "they hold" },
-        ));
+        progress.message(&fallback_message(ctx, header));
     }
     header.metrics.dense = Some(dense_scores);
     header.metrics.keys = Some(keys_scores);
+}
+
+/// Per channel, the skill of the audio's curves pooled over the held-out takes, and their
+/// correlation take by take (a pooled correlation mixes the takes' offsets in, and a channel
+/// still in one take says nothing there).
+fn channel_scores(
+    header: &PartHeader,
+    dense: &[PartDense],
+    tensors: &[TakeTensors],
+    holdouts: &[usize],
+) -> (Vec<f64>, Vec<Option<f64>>) {
+    let c = header.channels.len();
+    let mut channel_skill = Vec::with_capacity(c);
+    let mut channel_corr = Vec::with_capacity(c);
+    for ch in 0..c {
+        let (mut sse, mut sst) = (0.0, 0.0);
+        let mut corrs = Vec::new();
+        for (d, &h) in dense.iter().zip(holdouts) {
+            let (pred, truth) = (&d.values[ch], &tensors[h].raw[ch]);
+            sse += pred
+                .iter()
+                .zip(truth)
+                .map(|(p, t)| (p - t).powi(2))
+                .sum::<f64>();
+            sst += truth
+                .iter()
+                .map(|t| (t - header.mean[ch]).powi(2))
+                .sum::<f64>();
+            if metrics::std(truth) > metrics::CORR_MIN_STD {
+                corrs.push(metrics::pearson(pred, truth));
+            }
+        }
+        channel_skill.push(1.0 - sse / sst.max(1e-12));
+        channel_corr.push((!corrs.is_empty()).then(|| metrics::mean(&corrs)));
+    }
+    (channel_skill, channel_corr)
+}
+
+/// What the log says of the channels that fall back, and why.
+fn fallback_message(ctx: &PartContext, header: &PartHeader) -> String {
+    let c = header.channels.len();
+    let why: Vec<String> = header
+        .channels
+        .iter()
+        .zip(&header.metrics.channel_corr)
+        .filter(|(n, _)| header.fallback.contains(n))
+        .map(|(n, r)| format!("{n} ({:.3})", r.unwrap_or(f64::NAN)))
+        .collect();
+    let all = header.fallback.len() == header.channels.len();
+    format!(
+        "part {}: {} the audio does not predict ({} mean held-out correlation <= {}): {} the \
+         emotion-conditioned mean pose with few keys",
+        ctx.part,
+        if all {
+            "the whole part falls back:".to_string()
+        } else {
+            format!("{} of {} channels fall back:", header.fallback.len(), c)
+        },
+        why.join(", "),
+        ctx.config.audio.fallback_corr,
+        if all { "it holds" } else { "they hold" },
+    )
 }
 
 #[cfg(test)]
