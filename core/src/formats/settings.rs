@@ -107,6 +107,49 @@ impl EmotionSpec {
     }
 }
 
+/// Emotion weights as the command line spells them (`audio2rig infer --emotion` and
+/// `--emotion-key FRAME:...`, `audio2rig publish --emotion`); docs/character.md, "Emotions",
+/// documents the grammar. Each item of `items` (one flag value each) is a comma-separated list of
+/// entries `name` or `name=weight`: blanks around an entry, its name and its weight are ignored,
+/// empty entries are skipped, a bare name weighs 1, a weight is a finite number >= 0 (the
+/// decoder clamps its inputs to 1), and a name given again takes its last weight. `flag` names
+/// the flag in errors, which quote the bad entry.
+pub fn parse_emotion_weights<'a>(
+    items: impl IntoIterator<Item = &'a str>,
+    flag: &str,
+) -> Result<BTreeMap<String, f64>> {
+    let mut out = BTreeMap::new();
+    let entries = items
+        .into_iter()
+        .flat_map(|item| item.split(','))
+        .map(str::trim)
+        .filter(|e| !e.is_empty());
+    for entry in entries {
+        let (name, weight) = match entry.split_once('=') {
+            Some((name, w)) => {
+                let w = w.trim();
+                let weight: f64 = w.parse().map_err(|_| {
+                    Error::Invalid(format!(
+                        "{flag} {entry:?}: the weight {w:?} is not a number"
+                    ))
+                })?;
+                (name.trim(), weight)
+            }
+            None => (entry, 1.0),
+        };
+        if name.is_empty() {
+            return Err(Error::Invalid(format!("{flag} {entry:?}: no emotion name")));
+        }
+        if !(weight.is_finite() && weight >= 0.0) {
+            return Err(Error::Invalid(format!(
+                "{flag} {entry:?}: weights are numbers >= 0, got {weight}"
+            )));
+        }
+        out.insert(name.to_string(), weight);
+    }
+    Ok(out)
+}
+
 /// Post-processing of the predicted curves, applied in this order: value, rate, tangent.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct Filters {
@@ -318,4 +361,76 @@ pub fn to_vec(settings: &Settings) -> Result<Vec<u8>> {
 
 pub fn write(path: &Path, settings: &Settings) -> Result<()> {
     json::write(path, settings)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(items: &[&str]) -> Result<BTreeMap<String, f64>> {
+        parse_emotion_weights(items.iter().copied(), "--emotion")
+    }
+
+    fn weights(pairs: &[(&str, f64)]) -> BTreeMap<String, f64> {
+        pairs.iter().map(|&(n, w)| (n.to_string(), w)).collect()
+    }
+
+    #[test]
+    fn emotion_weights_parse_in_every_spelling() {
+        let mix = weights(&[("happy", 0.3), ("sad", 0.7)]);
+        // infer's one value, comma-separated, with blanks and empty entries anywhere
+        assert_eq!(parse(&["sad=0.7,happy=0.3"]).unwrap(), mix);
+        assert_eq!(parse(&[" sad = 0.7 , happy=0.3, ,"]).unwrap(), mix);
+        // publish's repeated flag, and both at once
+        assert_eq!(parse(&["sad=0.7", "happy=0.3"]).unwrap(), mix);
+        assert_eq!(parse(&["sad=0.7,happy=0.3", ""]).unwrap(), mix);
+        // a bare name weighs 1; weights are any finite number >= 0
+        assert_eq!(
+            parse(&["happy", "sad=0.5"]).unwrap(),
+            weights(&[("happy", 1.0), ("sad", 0.5)])
+        );
+        assert_eq!(
+            parse(&["angry,sad=2,happy=1e-3,fearful=0"]).unwrap(),
+            weights(&[
+                ("angry", 1.0),
+                ("fearful", 0.0),
+                ("happy", 1e-3),
+                ("sad", 2.0)
+            ])
+        );
+        // a name with blanks inside stays one name; a name given again keeps its last weight
+        assert_eq!(
+            parse(&["very sad=0.5"]).unwrap(),
+            weights(&[("very sad", 0.5)])
+        );
+        assert_eq!(
+            parse(&["sad=0.2,sad=0.9"]).unwrap(),
+            weights(&[("sad", 0.9)])
+        );
+        assert!(parse(&[]).unwrap().is_empty());
+        assert!(parse(&[" , "]).unwrap().is_empty());
+    }
+
+    #[test]
+    fn bad_emotion_entries_are_named() {
+        for (bad, entry, why) in [
+            (
+                "happy=1,sad=lots",
+                "\"sad=lots\"",
+                "the weight \"lots\" is not a number",
+            ),
+            ("sad=", "\"sad=\"", "is not a number"),
+            ("sad=0.5=1", "\"sad=0.5=1\"", "is not a number"),
+            ("=1", "\"=1\"", "no emotion name"),
+            ("happy, =0.5", "\"=0.5\"", "no emotion name"),
+            ("sad=-1", "\"sad=-1\"", ">= 0"),
+            ("sad=inf", "\"sad=inf\"", ">= 0"),
+            ("sad=NaN", "\"sad=NaN\"", ">= 0"),
+        ] {
+            let err = parse(&[bad]).unwrap_err().to_string();
+            assert!(err.contains("--emotion"), "{bad}: {err}");
+            assert!(err.contains(entry), "{bad}: {err}");
+            assert!(err.contains(why), "{bad}: {err}");
+        }
+    }
 }

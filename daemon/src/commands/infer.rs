@@ -1,7 +1,6 @@
 //! `audio2rig infer`: a model bundle and a WAV -> an `audio2rig-keys` v1 file (and with `--anim`
 //! a Maya `.anim`), with the artist's controls from a settings sidecar and flags.
 
-use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -48,11 +47,12 @@ pub struct InferArgs {
     /// Frames to animate (default: the audio's length at the model's frame rate).
     #[arg(long)]
     pub frames: Option<usize>,
-    /// Emotion weights for the whole take, 0..1 each, mixable: `sad=0.7,happy=0.3`.
+    /// Emotion weights for the whole take, 0..1 each, mixable: `sad=0.7,happy=0.3` (grammar:
+    /// docs/character.md, "Emotions").
     #[arg(long)]
     pub emotion: Option<String>,
     /// An emotion key (repeatable): `FRAME:name=w,name=w` (a mood change inside the shot,
-    /// interpolated between keys).
+    /// interpolated between keys; weights as for --emotion).
     #[arg(long = "emotion-key", value_name = "FRAME:WEIGHTS")]
     pub emotion_keys: Vec<String>,
     /// Multiplies the number of keys (0.5 half as many, 2 twice).
@@ -231,7 +231,10 @@ pub fn settings_from_args(args: &InferArgs) -> Result<Settings> {
         None => Settings::default(),
     };
     if let Some(e) = &args.emotion {
-        s.emotion = Some(EmotionSpec::Constant(parse_weights(e, "--emotion")?));
+        s.emotion = Some(EmotionSpec::Constant(settings::parse_emotion_weights(
+            [e.as_str()],
+            "--emotion",
+        )?));
     }
     if !args.emotion_keys.is_empty() {
         let mut keys = Vec::new();
@@ -245,7 +248,7 @@ pub fn settings_from_args(args: &InferArgs) -> Result<Settings> {
                 .map_err(|_| Error::Invalid(format!("--emotion-key {k}: bad frame {frame:?}")))?;
             keys.push(EmotionKey {
                 frame,
-                weights: parse_weights(weights, "--emotion-key")?,
+                weights: settings::parse_emotion_weights([weights], "--emotion-key")?,
             });
         }
         keys.sort_by(|a, b| a.frame.total_cmp(&b.frame));
@@ -314,25 +317,4 @@ pub fn settings_from_args(args: &InferArgs) -> Result<Settings> {
     }
     s.validate()?;
     Ok(s)
-}
-
-/// `sad=0.7,happy=0.3` -> weights.
-pub fn parse_weights(text: &str, flag: &str) -> Result<BTreeMap<String, f64>> {
-    let mut out = BTreeMap::new();
-    for item in text.split(',').map(str::trim).filter(|s| !s.is_empty()) {
-        let (name, w) = item
-            .split_once('=')
-            .ok_or_else(|| Error::Invalid(format!("{flag} {text}: expected name=weight")))?;
-        let w: f64 = w
-            .trim()
-            .parse()
-            .map_err(|_| Error::Invalid(format!("{flag} {text}: bad weight {w:?}")))?;
-        if !(0.0..=1.0).contains(&w) {
-            return Err(Error::Invalid(format!(
-                "{flag} {text}: weight of {name} must be in 0..1, got {w}"
-            )));
-        }
-        out.insert(name.trim().to_string(), w);
-    }
-    Ok(out)
 }

@@ -4,14 +4,13 @@
 //! the audio and its start frame, and the animator's emotion label; files first, `publish.json`
 //! with their sha256 last (`layout::write_publish`).
 
-use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, bail};
+use anyhow::bail;
 use audio2rig_core::audio::load_wav;
 use audio2rig_core::curve;
 use audio2rig_core::formats::anim::{self, Anim, AnimChannel};
-use audio2rig_core::formats::{maya_anim, publish};
+use audio2rig_core::formats::{maya_anim, publish, settings};
 
 use crate::show::layout::{Layout, PublishRequest, write_publish};
 
@@ -37,7 +36,8 @@ pub struct PublishArgs {
     /// The frame at which the WAV's first sample plays [default: the first frame].
     #[arg(long)]
     pub audio_start_frame: Option<f64>,
-    /// The animator's emotion label, `name=weight` (repeat for a mix; `happy` means happy=1).
+    /// The animator's emotion label, `name=weight` (repeat for a mix; `happy` means happy=1;
+    /// grammar: docs/character.md, "Emotions").
     #[arg(long = "emotion", value_name = "NAME[=WEIGHT]")]
     pub emotion: Vec<String>,
     /// The shot's first frame [default: the .anim's startTime, else its first key].
@@ -60,7 +60,8 @@ pub fn run(args: PublishArgs) -> anyhow::Result<()> {
 
 /// Publishes as [`run`] does and returns the version folder.
 pub fn publish_anim(args: &PublishArgs) -> anyhow::Result<PathBuf> {
-    let emotion = parse_emotion(&args.emotion)?;
+    let emotion =
+        settings::parse_emotion_weights(args.emotion.iter().map(String::as_str), "--emotion")?;
     let anim = load_anim(&args.anim, args.start_frame, args.end_frame)?;
     let audio_start_frame = args.audio_start_frame.unwrap_or(anim.start_frame as f64);
     if let Some(wav) = &args.audio {
@@ -83,32 +84,6 @@ pub fn publish_anim(args: &PublishArgs) -> anyhow::Result<PathBuf> {
         },
     )?;
     Ok(dir)
-}
-
-/// `happy=0.7 sad=0.3` (or `happy` for happy=1) as weights.
-pub fn parse_emotion(items: &[String]) -> anyhow::Result<BTreeMap<String, f64>> {
-    let mut out = BTreeMap::new();
-    for item in items {
-        let (name, weight) = match item.split_once('=') {
-            Some((n, w)) => {
-                let w: f64 = w.trim().parse().with_context(|| {
-                    format!("--emotion {item:?}: the weight {w:?} is not a number")
-                })?;
-                (n.trim(), w)
-            }
-            None => (item.trim(), 1.0),
-        };
-        if name.is_empty() {
-            bail!("--emotion {item:?}: no emotion name");
-        }
-        if !(weight.is_finite() && weight >= 0.0) {
-            bail!("--emotion {item:?}: weights are numbers >= 0");
-        }
-        if out.insert(name.to_string(), weight).is_some() {
-            bail!("--emotion {name:?} is given twice");
-        }
-    }
-    Ok(out)
 }
 
 /// The animation of `path` over the shot's frames: an anim.json as it is (its range must not be
@@ -265,24 +240,5 @@ mod tests {
             .to_string();
         assert!(err.contains("runs past the end of the audio"), "{err}");
         assert!(!tmp.path().join("sq010").exists());
-    }
-
-    #[test]
-    fn emotion_labels_parse_and_bad_ones_are_named() {
-        let e = parse_emotion(&["happy".into(), "sad=0.5".into()]).unwrap();
-        assert_eq!(e.get("happy"), Some(&1.0));
-        assert_eq!(e.get("sad"), Some(&0.5));
-        for (bad, why) in [
-            ("sad=lots", "not a number"),
-            ("=1", "no emotion name"),
-            ("sad=-1", ">= 0"),
-        ] {
-            let err = parse_emotion(&[bad.into()]).unwrap_err().to_string();
-            assert!(err.contains(why), "{bad}: {err}");
-        }
-        let err = parse_emotion(&["sad".into(), "sad=1".into()])
-            .unwrap_err()
-            .to_string();
-        assert!(err.contains("twice"), "{err}");
     }
 }
