@@ -1,11 +1,10 @@
 //! Where tensors live: `--device auto|cpu|cuda`, CPU by default.
 
-use std::str::FromStr;
-
 use crate::Error;
 
 /// The user's choice of compute device.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
 pub enum DeviceChoice {
     /// CUDA when libtorch sees a GPU, else CPU.
@@ -28,20 +27,6 @@ impl DeviceChoice {
                  libtorch; use --device cpu or auto)"
                     .into(),
             )),
-        }
-    }
-}
-
-impl FromStr for DeviceChoice {
-    type Err = Error;
-    fn from_str(s: &str) -> Result<Self, Error> {
-        match s {
-            "auto" => Ok(DeviceChoice::Auto),
-            "cpu" => Ok(DeviceChoice::Cpu),
-            "cuda" => Ok(DeviceChoice::Cuda),
-            other => Err(Error::Invalid(format!(
-                "unknown device {other:?}: expected auto, cpu or cuda"
-            ))),
         }
     }
 }
@@ -75,11 +60,5 @@ mod tests {
         }
         let last = loss_at(&net);
         assert!(last < first * 0.05, "loss fell only from {first} to {last}");
-    }
-
-    #[test]
-    fn parses_device_names() {
-        assert_eq!("auto".parse::<DeviceChoice>().unwrap(), DeviceChoice::Auto);
-        assert!("tpu".parse::<DeviceChoice>().is_err());
     }
 }

@@ -67,14 +67,16 @@ pub struct InferOptions {
     pub keying: Keying,
 }
 
-/// Where key frames come from.
+/// Where key frames come from (`audio2rig infer --keying auto|keynet|reduction|every-frame`).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 pub enum Keying {
     /// Per part, whichever of KeyNet and the reduction rule scored better on the validation take
     /// (recorded in the bundle).
     #[default]
     Auto,
     /// KeyNet's peaks (the model's own keys).
+    #[cfg_attr(feature = "clap", value(name = "keynet"))]
     KeyNet,
     /// The reduction rule on the decoded dense curve (what a dense tool would give: the
     /// comparison KeyNet is measured against).

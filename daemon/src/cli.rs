@@ -20,7 +20,7 @@ pub struct Cli {
     #[arg(long, global = true)]
     log_json: bool,
     /// Where networks run: cpu (default), cuda, or auto (cuda when libtorch sees a GPU).
-    #[arg(long, global = true, default_value = "cpu")]
+    #[arg(long, global = true, value_enum, default_value = "cpu")]
     device: audio2rig_core::device::DeviceChoice,
     #[command(subcommand)]
     command: Command,
@@ -142,5 +142,77 @@ fn run(command: Command, device: audio2rig_core::device::DeviceChoice) -> anyhow
         Command::Daemon(_) => unreachable!("run before the dispatch"),
         Command::Status(args) => commands::status::run(args),
         Command::Eval(args) => commands::eval::run(args, device),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use audio2rig_core::device::DeviceChoice;
+    use audio2rig_core::formats::settings::TangentFilter;
+    use audio2rig_core::infer::Keying;
+
+    use super::*;
+
+    fn infer(extra: &[&str]) -> Result<Cli, clap::Error> {
+        let base = [
+            "audio2rig",
+            "infer",
+            "--model",
+            "m.a2r",
+            "--wav",
+            "w.wav",
+            "-o",
+            "o",
+        ];
+        Cli::try_parse_from(base.iter().chain(extra))
+    }
+
+    #[test]
+    fn choice_flags_take_their_spellings_and_nothing_else() {
+        let cli = infer(&[]).unwrap();
+        assert_eq!(cli.device, DeviceChoice::Cpu);
+        let Command::Infer(args) = cli.command else {
+            panic!("not infer")
+        };
+        assert_eq!((args.keying, args.tangents), (Keying::Auto, None));
+        for (spelling, device) in [
+            ("auto", DeviceChoice::Auto),
+            ("cpu", DeviceChoice::Cpu),
+            ("cuda", DeviceChoice::Cuda),
+        ] {
+            assert_eq!(infer(&["--device", spelling]).unwrap().device, device);
+        }
+        for (spelling, keying) in [
+            ("auto", Keying::Auto),
+            ("keynet", Keying::KeyNet),
+            ("reduction", Keying::Reduction),
+            ("every-frame", Keying::EveryFrame),
+        ] {
+            let Command::Infer(args) = infer(&["--keying", spelling]).unwrap().command else {
+                panic!("not infer")
+            };
+            assert_eq!(args.keying, keying);
+        }
+        for (spelling, tangent) in [
+            ("model", TangentFilter::Model),
+            ("clamped", TangentFilter::Clamped),
+            ("flat", TangentFilter::Flat),
+            ("linear", TangentFilter::Linear),
+        ] {
+            let Command::Infer(args) = infer(&["--tangents", spelling]).unwrap().command else {
+                panic!("not infer")
+            };
+            assert_eq!(args.tangents, Some(tangent));
+        }
+        for bad in [
+            ["--device", "tpu"],
+            ["--device", "CPU"],
+            ["--keying", "key-net"],
+            ["--keying", "every_frame"],
+            ["--tangents", "step"],
+        ] {
+            let err = infer(&bad).unwrap_err();
+            assert_eq!(err.kind(), clap::error::ErrorKind::InvalidValue, "{bad:?}");
+        }
     }
 }

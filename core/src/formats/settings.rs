@@ -210,6 +210,7 @@ impl ValueFilter {
 
 /// Which slopes the keys get.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
 pub enum TangentFilter {
     /// KeyNet's predicted slopes.

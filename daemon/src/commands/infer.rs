@@ -62,8 +62,8 @@ pub struct InferArgs {
     #[arg(long)]
     pub rate: Option<u32>,
     /// Tangents: model (KeyNet), clamped (no overshoot), flat, linear.
-    #[arg(long)]
-    pub tangents: Option<String>,
+    #[arg(long, value_enum)]
+    pub tangents: Option<TangentFilter>,
     /// Value filter: v' = clamp(gain * v + offset, min, max), |v'| < threshold -> 0.
     #[arg(long)]
     pub value_gain: Option<f64>,
@@ -87,8 +87,8 @@ pub struct InferArgs {
     /// Where keys come from: auto (per face part, whichever scored better on the validation
     /// take: recorded in the model), keynet (KeyNet's keys), reduction (the reduction rule on the
     /// decoded curve) or every-frame (the decoded curve baked).
-    #[arg(long, default_value = "auto")]
-    pub keying: String,
+    #[arg(long, value_enum, default_value = "auto")]
+    pub keying: Keying,
     /// Also write the dense decoded curves, key probabilities and slopes as JSON (analysis).
     #[arg(long)]
     pub dump_dense: Option<PathBuf>,
@@ -111,15 +111,7 @@ pub fn run(args: InferArgs, device: tch::Device) -> anyhow::Result<()> {
         audio2rig_core::limits::check_frames(frames, model.header.fps, "--frames")
             .map_err(anyhow::Error::msg)?;
     }
-    let keying = match args.keying.as_str() {
-        "auto" => Keying::Auto,
-        "keynet" => Keying::KeyNet,
-        "reduction" => Keying::Reduction,
-        "every-frame" => Keying::EveryFrame,
-        other => {
-            anyhow::bail!("--keying {other}: expected auto, keynet, reduction or every-frame")
-        }
-    };
+    let keying = args.keying;
     let start_frame = args.start_frame.or(settings.start_frame).unwrap_or(0);
     let mut inferred = infer_file(
         &model,
@@ -281,18 +273,8 @@ pub fn settings_from_args(args: &InferArgs) -> Result<Settings> {
         if let Some(r) = args.rate {
             f.rate = Some(r);
         }
-        if let Some(t) = &args.tangents {
-            f.tangent = Some(match t.as_str() {
-                "model" => TangentFilter::Model,
-                "clamped" => TangentFilter::Clamped,
-                "flat" => TangentFilter::Flat,
-                "linear" => TangentFilter::Linear,
-                other => {
-                    return Err(Error::Invalid(format!(
-                        "--tangents {other}: expected model, clamped, flat or linear"
-                    )));
-                }
-            });
+        if let Some(t) = args.tangents {
+            f.tangent = Some(t);
         }
         if value_flags.iter().any(Option::is_some) {
             let mut v: ValueFilter = f.value.clone().unwrap_or_default();
