@@ -157,7 +157,9 @@ pub fn run(args: InferArgs, device: tch::Device) -> anyhow::Result<()> {
         inferred.audio_seconds / inferred.compute_seconds.max(1e-9)
     );
     if let Some(anim) = &args.anim {
-        let path = anim.clone().unwrap_or_else(|| anim_path_beside(&args.out));
+        let path = anim
+            .clone()
+            .unwrap_or_else(|| crate::show::layout::maya_anim_path_beside(&args.out));
         let anim = maya_anim::MayaAnim::from_key_file(&inferred.keys, &Default::default())
             .map_err(|e| anyhow::anyhow!("{}: refusing to write: {e}", path.display()))?;
         let mel = maya_anim::write_with_selection_mel(&path, &anim)?;
@@ -175,19 +177,6 @@ pub fn run(args: InferArgs, device: tch::Device) -> anyhow::Result<()> {
 pub fn reference_anim(dir: &Path) -> Result<audio2rig_core::formats::anim::Anim> {
     let publish = audio2rig_core::formats::publish::read(&dir.join("publish.json"))?;
     audio2rig_core::formats::anim::read(&dir.join(&publish.anim))
-}
-
-/// `out.keys.json` -> `out.anim`.
-pub fn anim_path_beside(out: &Path) -> PathBuf {
-    let name = out
-        .file_name()
-        .map(|n| n.to_string_lossy().to_string())
-        .unwrap_or_else(|| "out".into());
-    let stem = name
-        .strip_suffix(".keys.json")
-        .or_else(|| name.strip_suffix(".json"))
-        .unwrap_or(&name);
-    out.with_file_name(format!("{stem}.anim"))
 }
 
 /// Infers keys for a WAV file with a loaded model.

@@ -4,7 +4,7 @@
 //! evaluation against.
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use audio2rig_core::curve;
 use audio2rig_core::formats::{keys, maya_anim};
@@ -50,7 +50,7 @@ pub struct Samples {
 pub fn run(args: KeysArgs) -> anyhow::Result<()> {
     match args.command {
         KeysCommand::Anim { file, out, mel } => {
-            let out = out.unwrap_or_else(|| default_anim_path(&file));
+            let out = out.unwrap_or_else(|| crate::show::layout::maya_anim_path_beside(&file));
             let anim =
                 maya_anim::MayaAnim::from_key_file(&keys::read(&file)?, &Default::default())?;
             if mel {
@@ -67,18 +67,6 @@ pub fn run(args: KeysArgs) -> anyhow::Result<()> {
         }
     }
     Ok(())
-}
-
-/// `x.keys.json` -> `x.anim`.
-fn default_anim_path(file: &Path) -> PathBuf {
-    let name = file
-        .file_name()
-        .map_or_else(String::new, |n| n.to_string_lossy().into_owned());
-    let stem = name
-        .strip_suffix(".keys.json")
-        .or_else(|| name.strip_suffix(".json"))
-        .unwrap_or(&name);
-    file.with_file_name(format!("{stem}.anim"))
 }
 
 pub fn sample(file: &keys::KeyFile) -> Samples {
@@ -113,6 +101,7 @@ mod fixtures {
     use audio2rig_core::formats::settings::{self, EmotionSpec, Settings};
     use audio2rig_core::formats::{self as formats_mod};
     use audio2rig_core::synthetic::{self, SAMPLE_RATE};
+    use std::path::Path;
 
     fn dir(side: &str) -> PathBuf {
         PathBuf::from(env!("CARGO_MANIFEST_DIR"))

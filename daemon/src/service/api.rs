@@ -410,7 +410,7 @@ fn shot_results(
         };
         for file in dir.names() {
             let path = dir.path().join(&file);
-            if let Some(name) = file.strip_suffix(".keys.json") {
+            if let Some(name) = crate::show::layout::keys_stem(&file) {
                 // `<name>.vNNN.keys.json` are the older versions of `<name>.keys.json`.
                 if crate::show::layout::split_result_version(name).is_some() {
                     continue;
@@ -430,7 +430,7 @@ fn shot_results(
                 keys_out.push(serde_json::json!({
                     "name": name, "path": path, "summary": summary,
                 }));
-            } else if let Some(name) = file.strip_suffix(".error.json") {
+            } else if let Some(name) = crate::show::layout::error_stem(&file) {
                 // Only our own error files are served: an object of format audio2rig-error.
                 let body: Option<serde_json::Value> = dir
                     .read(&file, MAX_RESULT_BYTES, "an error file")

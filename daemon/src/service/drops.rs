@@ -41,7 +41,7 @@ use crate::service::state::{Event, Handle};
 
 pub use crate::service::watch::Activity;
 use crate::show::character;
-use crate::show::layout::{self, error_path, keys_path, maya_anim_path};
+use crate::show::layout::{self, error_path};
 
 /// The log target this code had before daemon/src was split into folders (log lines stay as
 /// they were).
@@ -780,20 +780,14 @@ pub fn results_present(roots: &[PathBuf], result_dir: &Path, name: &str, maya: b
     let Ok(dir) = Dir::open(roots, result_dir, false) else {
         return false;
     };
-    dir.exists(&format!("{name}.keys.json")) && (!maya || dir.exists(&format!("{name}.anim")))
+    layout::results_complete(name, maya, |file| dir.exists(file))
 }
 
 pub(crate) fn file_names(name: &str) -> (String, String, String) {
-    let file = |p: PathBuf| {
-        p.file_name()
-            .map(|n| n.to_string_lossy().into_owned())
-            .unwrap_or_default()
-    };
-    let dir = Path::new("");
     (
-        file(keys_path(dir, name)),
-        file(maya_anim_path(dir, name)),
-        file(error_path(dir, name)),
+        layout::keys_file(name),
+        layout::maya_anim_file(name),
+        layout::error_file(name),
     )
 }
 
@@ -823,7 +817,7 @@ pub async fn write_error(h: &Handle, result_dir: &Path, name: &str, report: &Err
     };
     let roots = h.config.roots.clone();
     let dir = result_dir.to_path_buf();
-    let (_, _, error_name) = file_names(name);
+    let error_name = layout::error_file(name);
     let path = error_path(result_dir, name);
     let written = tokio::task::spawn_blocking(move || {
         let dir = Dir::open(&roots, &dir, true).map_err(|e| e.to_string())?;

@@ -229,19 +229,9 @@ pub fn classify(layouts: &[Layout], path: &Path) -> Option<Target> {
         return Some(Target::Publish { root, dir });
     }
     if let Some(addr) = layout.parse_result_dir(path)
-        && let Some(stem) = [".keys.json", ".anim", ".error.json"]
-            .iter()
-            .find_map(|s| name.strip_suffix(s))
+        && let Some(stem) = crate::show::layout::result_stem(&name)
     {
-        let wav = layout
-            .drop_dir(&addr.seq, &addr.shot)
-            .join(format!("{stem}.wav"));
-        let upper = wav.with_extension("WAV");
-        let wav = if !wav.exists() && upper.exists() {
-            upper
-        } else {
-            wav
-        };
+        let wav = crate::show::layout::drop_wav(&layout.drop_dir(&addr.seq, &addr.shot), stem);
         return Some(Target::Result { root, wav });
     }
     if path.is_dir() {
@@ -255,14 +245,7 @@ pub fn classify(layouts: &[Layout], path: &Path) -> Option<Target> {
 
 /// The WAV a sidecar belongs to (`x.json` -> `x.wav`, or `x.WAV` when that is what exists).
 fn wav_of_sidecar(json: &Path) -> PathBuf {
-    let lower = json.with_extension("wav");
-    if !lower.exists() {
-        let upper = json.with_extension("WAV");
-        if upper.exists() {
-            return upper;
-        }
-    }
-    lower
+    crate::show::layout::existing_wav(json.with_extension("wav"))
 }
 
 /// The version folder of a path that is one, or a file directly in one.
@@ -331,9 +314,10 @@ pub fn scan_all(layouts: &[Layout], options: ScanOptions) -> Scan {
             for wav in &wavs {
                 let name = crate::service::drops::drop_name(wav);
                 let present = out.as_ref().is_some_and(|out| {
-                    out.exists(&format!("{name}.error.json"))
-                        || (out.exists(&format!("{name}.keys.json"))
-                            && (!options.maya_anim || out.exists(&format!("{name}.anim"))))
+                    out.exists(&crate::show::layout::error_file(&name))
+                        || crate::show::layout::results_complete(&name, options.maya_anim, |f| {
+                            out.exists(f)
+                        })
                 });
                 if !present {
                     scan.missing_results.insert(wav.clone());

@@ -428,30 +428,108 @@ fn match_component(pieces: &[Piece], name: &str, vars: &mut BTreeMap<String, Str
     }
 }
 
+// A drop's result files, named after its WAV's stem `<name>` (docs/formats.md): the names below
+// are the one home of these spellings; the `_path` functions put them in a result folder, the
+// `_stem` ones read a file name back.
+const KEYS_SUFFIX: &str = ".keys.json";
+const MAYA_ANIM_SUFFIX: &str = ".anim";
+const SELECTION_MEL_SUFFIX: &str = ".mel";
+const ERROR_SUFFIX: &str = ".error.json";
+
+/// `<name>.keys.json`: the result of a drop.
+pub fn keys_file(name: &str) -> String {
+    format!("{name}{KEYS_SUFFIX}")
+}
+
+/// `<name>.anim`: the Maya export beside the key file.
+pub fn maya_anim_file(name: &str) -> String {
+    format!("{name}{MAYA_ANIM_SUFFIX}")
+}
+
+/// `<name>.v<NNN>.keys.json`: version NNN of a drop's result; the newest is also
+/// `<name>.keys.json`.
+pub fn keys_version_file(name: &str, version: u32) -> String {
+    keys_file(&format!("{name}.v{version:03}"))
+}
+
+/// `<name>.v<NNN>.anim`: the Maya export of version NNN.
+pub fn maya_anim_version_file(name: &str, version: u32) -> String {
+    maya_anim_file(&format!("{name}.v{version:03}"))
+}
+
+/// `<name>.mel`: selects the nodes of `<name>.anim` in its row order, for File > Import.
+pub fn selection_mel_file(name: &str) -> String {
+    format!("{name}{SELECTION_MEL_SUFFIX}")
+}
+
+/// `<name>.error.json`: why a drop failed.
+pub fn error_file(name: &str) -> String {
+    format!("{name}{ERROR_SUFFIX}")
+}
+
 /// `<dir>/<name>.keys.json`: the result of a drop.
 pub fn keys_path(result_dir: &Path, name: &str) -> PathBuf {
-    result_dir.join(format!("{name}.keys.json"))
+    result_dir.join(keys_file(name))
 }
 
 /// `<dir>/<name>.anim`: the Maya export beside the key file.
 pub fn maya_anim_path(result_dir: &Path, name: &str) -> PathBuf {
-    result_dir.join(format!("{name}.anim"))
+    result_dir.join(maya_anim_file(name))
 }
 
-/// `<dir>/<name>.v<NNN>.keys.json`: version NNN of a drop's result; the newest is also
-/// `<name>.keys.json`.
+/// `<dir>/<name>.v<NNN>.keys.json`: version NNN of a drop's result.
 pub fn keys_version_path(result_dir: &Path, name: &str, version: u32) -> PathBuf {
-    result_dir.join(format!("{name}.v{version:03}.keys.json"))
+    result_dir.join(keys_version_file(name, version))
 }
 
 /// `<dir>/<name>.v<NNN>.anim`: the Maya export of version NNN.
 pub fn maya_anim_version_path(result_dir: &Path, name: &str, version: u32) -> PathBuf {
-    result_dir.join(format!("{name}.v{version:03}.anim"))
+    result_dir.join(maya_anim_version_file(name, version))
 }
 
-/// `<dir>/<name>.mel`: selects the nodes of `<name>.anim` in its row order, for File > Import.
+/// `<dir>/<name>.mel`: selects the nodes of `<name>.anim` in its row order.
 pub fn selection_mel_path(result_dir: &Path, name: &str) -> PathBuf {
-    result_dir.join(format!("{name}.mel"))
+    result_dir.join(selection_mel_file(name))
+}
+
+/// `<dir>/<name>.error.json`: why a drop failed.
+pub fn error_path(result_dir: &Path, name: &str) -> PathBuf {
+    result_dir.join(error_file(name))
+}
+
+/// `<name>` of a key file's name `<name>.keys.json` (versioned ones included).
+pub fn keys_stem(file: &str) -> Option<&str> {
+    file.strip_suffix(KEYS_SUFFIX)
+}
+
+/// `<name>` of an error file's name `<name>.error.json`.
+pub fn error_stem(file: &str) -> Option<&str> {
+    file.strip_suffix(ERROR_SUFFIX)
+}
+
+/// `<name>` of any result file that tells whether a drop is done: `<name>.keys.json`,
+/// `<name>.anim` or `<name>.error.json`.
+pub fn result_stem(file: &str) -> Option<&str> {
+    [KEYS_SUFFIX, MAYA_ANIM_SUFFIX, ERROR_SUFFIX]
+        .iter()
+        .find_map(|s| file.strip_suffix(s))
+}
+
+/// Whether a drop's result files are all there (`exists` answers for a file name of the result
+/// folder): the key file, and the `.anim` when `maya`.
+pub fn results_complete(name: &str, maya: bool, exists: impl Fn(&str) -> bool) -> bool {
+    exists(&keys_file(name)) && (!maya || exists(&maya_anim_file(name)))
+}
+
+/// The `.anim` beside a key file given by path: `x.keys.json` (or `x.json`, or `x`) -> `x.anim`.
+pub fn maya_anim_path_beside(keys: &Path) -> PathBuf {
+    let name = keys
+        .file_name()
+        .map_or_else(String::new, |n| n.to_string_lossy().into_owned());
+    let stem = keys_stem(&name)
+        .or_else(|| name.strip_suffix(".json"))
+        .unwrap_or(&name);
+    keys.with_file_name(maya_anim_file(stem))
 }
 
 /// A versioned result's stem: `line1.v003` -> (`line1`, 3); `None` for a plain name.
@@ -463,29 +541,46 @@ pub fn split_result_version(stem: &str) -> Option<(&str, u32)> {
     Some((name, v.parse().ok()?))
 }
 
-/// The versions of a drop's result in `result_dir` (`<name>.vNNN.keys.json`), ascending.
-pub fn result_versions(result_dir: &Path, name: &str) -> Vec<u32> {
-    let Ok(entries) = std::fs::read_dir(result_dir) else {
-        return Vec::new();
-    };
-    let mut out: Vec<u32> = entries
-        .flatten()
-        .filter_map(|e| {
-            let file = e.file_name().to_string_lossy().into_owned();
-            let stem = file.strip_suffix(".keys.json")?;
-            match split_result_version(stem) {
-                Some((n, v)) if n == name => Some(v),
-                _ => None,
-            }
+/// The versions of drop `name`'s result among the file names of its result folder
+/// (`<name>.vNNN.keys.json`), ascending.
+pub fn versions_among<'a>(files: impl IntoIterator<Item = &'a str>, name: &str) -> Vec<u32> {
+    let mut out: Vec<u32> = files
+        .into_iter()
+        .filter_map(|file| match split_result_version(keys_stem(file)?) {
+            Some((n, v)) if n == name => Some(v),
+            _ => None,
         })
         .collect();
     out.sort_unstable();
     out
 }
 
-/// `<dir>/<name>.error.json`: why a drop failed.
-pub fn error_path(result_dir: &Path, name: &str) -> PathBuf {
-    result_dir.join(format!("{name}.error.json"))
+/// The versions of a drop's result in `result_dir` (`<name>.vNNN.keys.json`), ascending.
+pub fn result_versions(result_dir: &Path, name: &str) -> Vec<u32> {
+    let Ok(entries) = std::fs::read_dir(result_dir) else {
+        return Vec::new();
+    };
+    let files: Vec<String> = entries
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .collect();
+    versions_among(files.iter().map(String::as_str), name)
+}
+
+/// The dropped WAV of drop `name` in `drop_dir`: `<name>.wav`, or `<name>.WAV` when only that
+/// exists.
+pub fn drop_wav(drop_dir: &Path, name: &str) -> PathBuf {
+    existing_wav(drop_dir.join(format!("{name}.wav")))
+}
+
+/// `x.wav` as it is, or `x.WAV` when only that exists.
+pub fn existing_wav(lower: PathBuf) -> PathBuf {
+    let upper = lower.with_extension("WAV");
+    if !lower.exists() && upper.exists() {
+        upper
+    } else {
+        lower
+    }
 }
 
 /// The settings sidecar of a dropped WAV: `<name>.json` beside `<name>.wav`.
@@ -653,6 +748,43 @@ mod tests {
             settings_path(Path::new("/in/line1.wav")),
             Path::new("/in/line1.json")
         );
+    }
+
+    #[test]
+    fn result_file_names_read_back() {
+        assert_eq!(keys_version_file("line1", 12), "line1.v012.keys.json");
+        assert_eq!(maya_anim_version_file("line1", 3), "line1.v003.anim");
+        assert_eq!(selection_mel_file("line1"), "line1.mel");
+        assert_eq!(keys_stem("a.b.keys.json"), Some("a.b"));
+        assert_eq!(keys_stem("a.anim"), None);
+        assert_eq!(error_stem("a.error.json"), Some("a"));
+        for file in ["a.keys.json", "a.anim", "a.error.json"] {
+            assert_eq!(result_stem(file), Some("a"), "{file}");
+        }
+        assert_eq!(result_stem("a.mel"), None);
+        assert_eq!(result_stem("a.json"), None);
+        let have = ["a.keys.json", "b.keys.json", "b.anim"];
+        let exists = |f: &str| have.contains(&f);
+        assert!(results_complete("a", false, exists));
+        assert!(!results_complete("a", true, exists));
+        assert!(results_complete("b", true, exists));
+        assert!(!results_complete("c", false, exists));
+        for (keys, anim) in [
+            ("/o/x.keys.json", "/o/x.anim"),
+            ("/o/x.json", "/o/x.anim"),
+            ("/o/x", "/o/x.anim"),
+            ("x.v002.keys.json", "x.v002.anim"),
+        ] {
+            assert_eq!(maya_anim_path_beside(Path::new(keys)), Path::new(anim));
+        }
+        let files = [
+            "a.v002.keys.json",
+            "a.keys.json",
+            "a.v001.keys.json",
+            "a.v003.anim",
+            "ab.v004.keys.json",
+        ];
+        assert_eq!(versions_among(files, "a"), [1, 2]);
     }
 
     #[test]

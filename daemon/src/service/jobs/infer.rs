@@ -1,7 +1,7 @@
 //! Inference jobs: a drop's payload, and its handler (the key file and `.anim` written as one
 //! unit, or an error file).
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::Instant;
 
 use audio2rig_core::audio::decode_wav_bytes_within;
@@ -396,15 +396,9 @@ fn infer_blocking(
     let mel = anim
         .as_ref()
         .map(|a| maya_anim::selection_mel(a, &anim_name));
-    let name_of = |path: PathBuf| {
-        path.file_name()
-            .map(|n| n.to_string_lossy().into_owned())
-            .unwrap_or_default()
-    };
-    let here = Path::new("");
-    let keys_version = name_of(layout::keys_version_path(here, &p.name, version));
-    let anim_version = name_of(layout::maya_anim_version_path(here, &p.name, version));
-    let mel_name = name_of(layout::selection_mel_path(here, &p.name));
+    let keys_version = layout::keys_version_file(&p.name, version);
+    let anim_version = layout::maya_anim_version_file(&p.name, version);
+    let mel_name = layout::selection_mel_file(&p.name);
     // The version first, then the .anim and its .mel, the key file (what tools look for) last:
     // whoever sees it sees the whole result, written as one unit.
     let mut files: Vec<(&str, &[u8])> = Vec::new();
@@ -430,21 +424,13 @@ fn infer_blocking(
 /// `<name>.vNNN.keys.json` in the folder, or the newest itself when the result is the same (a job
 /// run again, at-least-once, adds no version). Earlier versions stay.
 fn next_version(dir: &Dir, name: &str, keys: &mut keys::KeyFile) -> u32 {
-    let newest = dir
-        .names()
-        .iter()
-        .filter_map(|file| {
-            let stem = file.strip_suffix(".keys.json")?;
-            match layout::split_result_version(stem) {
-                Some((n, v)) if n == name => Some(v),
-                _ => None,
-            }
-        })
-        .max();
+    let newest = layout::versions_among(dir.names().iter().map(String::as_str), name)
+        .last()
+        .copied();
     let version = match newest {
         Some(v) => {
             keys.result_version = Some(v);
-            let file = format!("{name}.v{v:03}.keys.json");
+            let file = layout::keys_version_file(name, v);
             let same = dir
                 .read(&file, crate::service::api::MAX_RESULT_BYTES, "a key file")
                 .ok()
