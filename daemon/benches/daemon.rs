@@ -7,15 +7,16 @@
 //! `cargo bench -p audio2rig --bench daemon` (`-- --quick` for 10 drops and a 5 s idle window).
 //! The model is the one `service/engine.rs` trains (see docs/daemon.md).
 
-use std::io::{BufRead, BufReader, Read, Write};
-use std::net::{SocketAddr, TcpStream};
+use std::io::{BufRead, BufReader};
+use std::net::SocketAddr;
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use audio2rig_core::audio::write_wav;
 use audio2rig_core::synthetic::{self, SAMPLE_RATE};
-use audio2rig_daemon::show::layout::{Layout, PublishRequest, write_publish};
+use audio2rig_daemon::service::client;
+use audio2rig_daemon::show::layout::{self, Layout, PublishRequest, write_publish};
 
 const SETTLE_MS: u64 = 500;
 
@@ -104,22 +105,17 @@ impl Daemon {
     }
 
     fn request(&self, method: &str, path: &str, ct: &str, body: &[u8]) -> (u16, String) {
-        let mut s = TcpStream::connect(self.api).unwrap();
-        write!(
-            s,
-            "{method} {path} HTTP/1.1\r\nHost: x\r\nConnection: close\r\nContent-Type: {ct}\r\nContent-Length: {}\r\n\r\n",
-            body.len()
+        let response = client::send(
+            self.api,
+            &client::Request {
+                headers: &[("Content-Type", ct)],
+                body,
+                timeout: Duration::from_secs(60),
+                ..client::Request::new(method, path)
+            },
         )
         .unwrap();
-        s.write_all(body).unwrap();
-        let mut raw = Vec::new();
-        s.read_to_end(&mut raw).unwrap();
-        let text = String::from_utf8_lossy(&raw).into_owned();
-        let (head, body) = text.split_once("\r\n\r\n").unwrap();
-        (
-            head.split_whitespace().nth(1).unwrap().parse().unwrap(),
-            body.to_string(),
-        )
+        (response.status, response.body)
     }
 
     fn active_model(&self) -> bool {
@@ -185,7 +181,7 @@ fn latency_and_preview(quick: bool) {
         let bytes = wav_bytes(&scratch, 100 + i, seconds);
         let staged = scratch.join(format!("d{i}.wav"));
         std::fs::write(&staged, &bytes).unwrap();
-        let keys = out.join(format!("d{i}.keys.json"));
+        let keys = layout::keys_path(&out, &format!("d{i}"));
         let t0 = Instant::now();
         std::fs::rename(&staged, drops.join(format!("d{i}.wav"))).unwrap();
         while !keys.exists() {

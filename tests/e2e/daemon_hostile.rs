@@ -9,6 +9,7 @@ use std::path::Path;
 use std::time::Duration;
 
 use audio2rig_core::formats::{keys, sha256_bytes};
+use audio2rig_daemon::service::client;
 use audio2rig_tests::daemon::{DaemonProc, Show, models, wait_for};
 
 fn alive(d: &DaemonProc) {
@@ -259,14 +260,17 @@ fn the_gesture_rekeys_failed_and_deleted_results_and_slow_writers_get_one() {
     alive(&d);
 }
 
-fn raw_request(d: &DaemonProc, request: &str) -> String {
-    use std::io::Read;
-    let mut s = std::net::TcpStream::connect(d.api.unwrap()).unwrap();
-    s.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
-    s.write_all(request.as_bytes()).unwrap();
-    let mut out = Vec::new();
-    let _ = s.read_to_end(&mut out);
-    String::from_utf8_lossy(&out).into_owned()
+/// `GET path` with this Host header and token, by the daemon's client.
+fn get_as(d: &DaemonProc, path: &str, host: &str, token: Option<&str>) -> client::Response {
+    client::send(
+        d.api.unwrap(),
+        &client::Request {
+            host: Some(host),
+            token,
+            ..client::Request::new("GET", path)
+        },
+    )
+    .unwrap()
 }
 
 /// What a web page can send cannot drive the API, and stuck clients cannot exhaust it.
@@ -280,21 +284,15 @@ fn a_web_page_cannot_drive_the_api_and_slow_clients_do_not_hold_it() {
     let port = d.api.unwrap().port();
 
     // A DNS-rebinding page: its own name in the Host header.
-    let answer = raw_request(
-        &d,
-        "GET /status HTTP/1.1\r\nHost: evil.example:7450\r\nConnection: close\r\n\r\n",
-    );
-    assert!(answer.starts_with("HTTP/1.1 421"), "{answer}");
+    let answer = get_as(&d, "/status", "evil.example:7450", None);
+    assert_eq!(answer.status, 421, "{answer:?}");
     for host in [
         format!("localhost:{port}"),
         format!("127.0.0.1:{port}"),
         format!("[::1]:{port}"),
     ] {
-        let answer = raw_request(
-            &d,
-            &format!("GET /health HTTP/1.1\r\nHost: {host}\r\nConnection: close\r\n\r\n"),
-        );
-        assert!(answer.starts_with("HTTP/1.1 200"), "{host}: {answer}");
+        let answer = get_as(&d, "/health", &host, None);
+        assert_eq!(answer.status, 200, "{host}: {answer:?}");
     }
     // "Simple" cross-site POSTs (no preflight): refused before anything runs.
     let body = show.wav_bytes(1, 1.0);
@@ -352,12 +350,8 @@ fn a_token_is_required_when_configured() {
     let d = DaemonProc::start(&show.config);
     let (code, _) = d.get("/health");
     assert_eq!(code, 401);
-    let answer = raw_request(
-        &d,
-        "GET /health HTTP/1.1\r\nHost: localhost\r\nAuthorization: Bearer 0123456789abcdef0123\r\n\
-         Connection: close\r\n\r\n",
-    );
-    assert!(answer.starts_with("HTTP/1.1 200"), "{answer}");
+    let answer = get_as(&d, "/health", "localhost", Some("0123456789abcdef0123"));
+    assert_eq!(answer.status, 200, "{answer:?}");
     let out = audio2rig_tests::run_ok(&[
         "status",
         "--json",
@@ -379,10 +373,6 @@ fn a_token_is_required_when_configured() {
             && stderr.contains(&format!("pid {}", d.child.id())),
         "{stderr}"
     );
-    let answer = raw_request(
-        &d,
-        "GET /health HTTP/1.1\r\nHost: localhost\r\nAuthorization: Bearer 0123456789abcdef0123\r\n\
-         Connection: close\r\n\r\n",
-    );
-    assert!(answer.starts_with("HTTP/1.1 200"), "still alive: {answer}");
+    let answer = get_as(&d, "/health", "localhost", Some("0123456789abcdef0123"));
+    assert_eq!(answer.status, 200, "still alive: {answer:?}");
 }

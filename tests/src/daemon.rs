@@ -1,8 +1,8 @@
 //! Helpers for the daemon's end-to-end tests: a synthetic show in a temp folder with a quick
-//! config, the real `audio2rig daemon` as a child process, and a minimal HTTP client for its API.
+//! config, the real `audio2rig daemon` as a child process, and the daemon's HTTP client for its API.
 
-use std::io::{BufRead, BufReader, Read, Write};
-use std::net::{SocketAddr, TcpStream};
+use std::io::{BufRead, BufReader};
+use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::{Arc, Mutex};
@@ -10,7 +10,8 @@ use std::time::{Duration, Instant};
 
 use audio2rig_core::audio::write_wav;
 use audio2rig_core::synthetic::{self, SAMPLE_RATE};
-use audio2rig_daemon::show::layout::{Layout, PublishRequest, split_result_version, write_publish};
+use audio2rig_daemon::service::client;
+use audio2rig_daemon::show::layout::{self, Layout, PublishRequest, write_publish};
 
 pub const CHARACTER: &str = "sam";
 pub const FPS: f64 = 24.0;
@@ -116,12 +117,11 @@ impl Show {
     }
 
     pub fn keys_path(&self, seq: &str, shot: &str, name: &str) -> PathBuf {
-        self.result_dir(seq, shot).join(format!("{name}.keys.json"))
+        layout::keys_path(&self.result_dir(seq, shot), name)
     }
 
     pub fn error_path(&self, seq: &str, shot: &str, name: &str) -> PathBuf {
-        self.result_dir(seq, shot)
-            .join(format!("{name}.error.json"))
+        layout::error_path(&self.result_dir(seq, shot), name)
     }
 }
 
@@ -297,8 +297,8 @@ pub fn key_files(dir: &Path) -> usize {
             r.flatten()
                 .filter(|e| {
                     let file = e.file_name().to_string_lossy().into_owned();
-                    file.strip_suffix(".keys.json")
-                        .is_some_and(|stem| split_result_version(stem).is_none())
+                    layout::keys_stem(&file)
+                        .is_some_and(|stem| layout::split_result_version(stem).is_none())
                 })
                 .count()
         })
@@ -325,7 +325,8 @@ pub fn wait_for(
     );
 }
 
-/// A minimal HTTP/1.1 request over loopback.
+/// One HTTP/1.1 request over loopback, by the daemon's own client
+/// (`audio2rig_daemon::service::client`); panics when there is no answer.
 pub fn http(
     address: SocketAddr,
     method: &str,
@@ -333,49 +334,21 @@ pub fn http(
     content_type: Option<&str>,
     body: &[u8],
 ) -> (u16, String) {
-    let mut stream = TcpStream::connect_timeout(&address, Duration::from_secs(5)).expect("connect");
-    stream
-        .set_read_timeout(Some(Duration::from_secs(60)))
-        .unwrap();
-    let mut head = format!(
-        "{method} {path} HTTP/1.1\r\nHost: {address}\r\nConnection: close\r\nContent-Length: {}\r\n",
-        body.len()
-    );
-    if let Some(ct) = content_type {
-        head.push_str(&format!("Content-Type: {ct}\r\n"));
-    }
-    head.push_str("\r\n");
-    stream.write_all(head.as_bytes()).unwrap();
-    stream.write_all(body).unwrap();
-    let mut raw = Vec::new();
-    stream.read_to_end(&mut raw).unwrap();
-    let text = String::from_utf8_lossy(&raw).into_owned();
-    let (head, body) = text.split_once("\r\n\r\n").expect("an HTTP response");
-    let code = head.split_whitespace().nth(1).unwrap().parse().unwrap();
-    let body = if head
-        .to_ascii_lowercase()
-        .contains("transfer-encoding: chunked")
-    {
-        dechunk(body)
-    } else {
-        body.to_string()
-    };
-    (code, body)
-}
-
-fn dechunk(mut body: &str) -> String {
-    let mut out = String::new();
-    while let Some((size, rest)) = body.split_once("\r\n") {
-        let Ok(n) = usize::from_str_radix(size.trim(), 16) else {
-            break;
-        };
-        if n == 0 || rest.len() < n {
-            break;
-        }
-        out.push_str(&rest[..n]);
-        body = rest[n..].trim_start_matches("\r\n");
-    }
-    out
+    let headers: Vec<(&str, &str)> = content_type
+        .map(|ct| ("Content-Type", ct))
+        .into_iter()
+        .collect();
+    let response = client::send(
+        address,
+        &client::Request {
+            headers: &headers,
+            body,
+            timeout: Duration::from_secs(60),
+            ..client::Request::new(method, path)
+        },
+    )
+    .expect("an HTTP response");
+    (response.status, response.body)
 }
 
 /// The model versions of a character, as `audio2rig models list --json` would give them, read
