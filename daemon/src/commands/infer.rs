@@ -1,7 +1,6 @@
 //! `audio2rig infer`: a model bundle and a WAV -> an `audio2rig-keys` v1 file (and with `--anim`
 //! a Maya `.anim`), with the artist's controls from a settings sidecar and flags.
 
-use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -48,11 +47,12 @@ pub struct InferArgs {
     /// Frames to animate (default: the audio's length at the model's frame rate).
     #[arg(long)]
     pub frames: Option<usize>,
-    /// Emotion weights for the whole take, 0..1 each, mixable: `sad=0.7,happy=0.3`.
+    /// Emotion weights for the whole take, 0..1 each, mixable: `sad=0.7,happy=0.3` (grammar:
+    /// docs/character.md, "Emotions").
     #[arg(long)]
     pub emotion: Option<String>,
     /// An emotion key (repeatable): `FRAME:name=w,name=w` (a mood change inside the shot,
-    /// interpolated between keys).
+    /// interpolated between keys; weights as for --emotion).
     #[arg(long = "emotion-key", value_name = "FRAME:WEIGHTS")]
     pub emotion_keys: Vec<String>,
     /// Multiplies the number of keys (0.5 half as many, 2 twice).
@@ -62,8 +62,8 @@ pub struct InferArgs {
     #[arg(long)]
     pub rate: Option<u32>,
     /// Tangents: model (KeyNet), clamped (no overshoot), flat, linear.
-    #[arg(long)]
-    pub tangents: Option<String>,
+    #[arg(long, value_enum)]
+    pub tangents: Option<TangentFilter>,
     /// Value filter: v' = clamp(gain * v + offset, min, max), |v'| < threshold -> 0.
     #[arg(long)]
     pub value_gain: Option<f64>,
@@ -87,8 +87,8 @@ pub struct InferArgs {
     /// Where keys come from: auto (per face part, whichever scored better on the validation
     /// take: recorded in the model), keynet (KeyNet's keys), reduction (the reduction rule on the
     /// decoded curve) or every-frame (the decoded curve baked).
-    #[arg(long, default_value = "auto")]
-    pub keying: String,
+    #[arg(long, value_enum, default_value = "auto")]
+    pub keying: Keying,
     /// Also write the dense decoded curves, key probabilities and slopes as JSON (analysis).
     #[arg(long)]
     pub dump_dense: Option<PathBuf>,
@@ -111,15 +111,7 @@ pub fn run(args: InferArgs, device: tch::Device) -> anyhow::Result<()> {
         audio2rig_core::limits::check_frames(frames, model.header.fps, "--frames")
             .map_err(anyhow::Error::msg)?;
     }
-    let keying = match args.keying.as_str() {
-        "auto" => Keying::Auto,
-        "keynet" => Keying::KeyNet,
-        "reduction" => Keying::Reduction,
-        "every-frame" => Keying::EveryFrame,
-        other => {
-            anyhow::bail!("--keying {other}: expected auto, keynet, reduction or every-frame")
-        }
-    };
+    let keying = args.keying;
     let start_frame = args.start_frame.or(settings.start_frame).unwrap_or(0);
     let mut inferred = infer_file(
         &model,
@@ -165,7 +157,9 @@ pub fn run(args: InferArgs, device: tch::Device) -> anyhow::Result<()> {
         inferred.audio_seconds / inferred.compute_seconds.max(1e-9)
     );
     if let Some(anim) = &args.anim {
-        let path = anim.clone().unwrap_or_else(|| anim_path_beside(&args.out));
+        let path = anim
+            .clone()
+            .unwrap_or_else(|| crate::show::layout::maya_anim_path_beside(&args.out));
         let anim = maya_anim::MayaAnim::from_key_file(&inferred.keys, &Default::default())
             .map_err(|e| anyhow::anyhow!("{}: refusing to write: {e}", path.display()))?;
         let mel = maya_anim::write_with_selection_mel(&path, &anim)?;
@@ -183,19 +177,6 @@ pub fn run(args: InferArgs, device: tch::Device) -> anyhow::Result<()> {
 pub fn reference_anim(dir: &Path) -> Result<audio2rig_core::formats::anim::Anim> {
     let publish = audio2rig_core::formats::publish::read(&dir.join("publish.json"))?;
     audio2rig_core::formats::anim::read(&dir.join(&publish.anim))
-}
-
-/// `out.keys.json` -> `out.anim`.
-pub fn anim_path_beside(out: &Path) -> PathBuf {
-    let name = out
-        .file_name()
-        .map(|n| n.to_string_lossy().to_string())
-        .unwrap_or_else(|| "out".into());
-    let stem = name
-        .strip_suffix(".keys.json")
-        .or_else(|| name.strip_suffix(".json"))
-        .unwrap_or(&name);
-    out.with_file_name(format!("{stem}.anim"))
 }
 
 /// Infers keys for a WAV file with a loaded model.
@@ -231,7 +212,10 @@ pub fn settings_from_args(args: &InferArgs) -> Result<Settings> {
         None => Settings::default(),
     };
     if let Some(e) = &args.emotion {
-        s.emotion = Some(EmotionSpec::Constant(parse_weights(e, "--emotion")?));
+        s.emotion = Some(EmotionSpec::Constant(settings::parse_emotion_weights(
+            [e.as_str()],
+            "--emotion",
+        )?));
     }
     if !args.emotion_keys.is_empty() {
         let mut keys = Vec::new();
@@ -245,7 +229,7 @@ pub fn settings_from_args(args: &InferArgs) -> Result<Settings> {
                 .map_err(|_| Error::Invalid(format!("--emotion-key {k}: bad frame {frame:?}")))?;
             keys.push(EmotionKey {
                 frame,
-                weights: parse_weights(weights, "--emotion-key")?,
+                weights: settings::parse_emotion_weights([weights], "--emotion-key")?,
             });
         }
         keys.sort_by(|a, b| a.frame.total_cmp(&b.frame));
@@ -278,18 +262,8 @@ pub fn settings_from_args(args: &InferArgs) -> Result<Settings> {
         if let Some(r) = args.rate {
             f.rate = Some(r);
         }
-        if let Some(t) = &args.tangents {
-            f.tangent = Some(match t.as_str() {
-                "model" => TangentFilter::Model,
-                "clamped" => TangentFilter::Clamped,
-                "flat" => TangentFilter::Flat,
-                "linear" => TangentFilter::Linear,
-                other => {
-                    return Err(Error::Invalid(format!(
-                        "--tangents {other}: expected model, clamped, flat or linear"
-                    )));
-                }
-            });
+        if let Some(t) = args.tangents {
+            f.tangent = Some(t);
         }
         if value_flags.iter().any(Option::is_some) {
             let mut v: ValueFilter = f.value.clone().unwrap_or_default();
@@ -314,25 +288,4 @@ pub fn settings_from_args(args: &InferArgs) -> Result<Settings> {
     }
     s.validate()?;
     Ok(s)
-}
-
-/// `sad=0.7,happy=0.3` -> weights.
-pub fn parse_weights(text: &str, flag: &str) -> Result<BTreeMap<String, f64>> {
-    let mut out = BTreeMap::new();
-    for item in text.split(',').map(str::trim).filter(|s| !s.is_empty()) {
-        let (name, w) = item
-            .split_once('=')
-            .ok_or_else(|| Error::Invalid(format!("{flag} {text}: expected name=weight")))?;
-        let w: f64 = w
-            .trim()
-            .parse()
-            .map_err(|_| Error::Invalid(format!("{flag} {text}: bad weight {w:?}")))?;
-        if !(0.0..=1.0).contains(&w) {
-            return Err(Error::Invalid(format!(
-                "{flag} {text}: weight of {name} must be in 0..1, got {w}"
-            )));
-        }
-        out.insert(name.trim().to_string(), w);
-    }
-    Ok(out)
 }
