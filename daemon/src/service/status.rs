@@ -89,6 +89,45 @@ pub async fn build(
     characters: impl Iterator<Item = &String>,
     live: Option<&Handle>,
 ) -> audio2rig_jobs::Result<StatusReport> {
+    let depth = queue_depth(queue).await?;
+    let hosts = host_statuses(queue, hosts).await?;
+    let totals = queue
+        .counts()
+        .await?
+        .into_iter()
+        .map(|(s, n)| (s.as_str().to_string(), n))
+        .collect();
+    let mut per_character = character_models(models, characters).await?;
+    add_training_errors(queue, &mut per_character).await?;
+    let shot_counts = shot_counts(shots).await?;
+    let last_errors = last_errors(queue, live).await?;
+    let daemon = live.map(daemon_info);
+    let waiting_drops = live
+        .map(|h| {
+            h.waiting_drops()
+                .into_iter()
+                .map(|(wav, character)| WaitingDrop {
+                    wav: wav.display().to_string(),
+                    character,
+                })
+                .collect()
+        })
+        .unwrap_or_default();
+    Ok(StatusReport {
+        daemon,
+        queue: QueueStatus { depth, totals },
+        models: per_character.into_values().collect(),
+        shots: shot_counts,
+        waiting_drops,
+        last_errors,
+        hosts,
+    })
+}
+
+/// Kind -> {pending, running} -> jobs, every kind and both states (0 when none).
+async fn queue_depth(
+    queue: &Queue,
+) -> audio2rig_jobs::Result<BTreeMap<String, BTreeMap<String, u64>>> {
     let mut depth = BTreeMap::new();
     let by_kind = queue.counts_by_kind().await?;
     for kind in [JobKind::INFER, JobKind::INGEST, JobKind::TRAIN] {
@@ -102,6 +141,11 @@ pub async fn build(
         }
         depth.insert(kind.as_str().to_string(), by_state);
     }
+    Ok(depth)
+}
+
+/// The daemons seen within the last hour, each with the running jobs it holds.
+async fn host_statuses(queue: &Queue, hosts: &Hosts) -> audio2rig_jobs::Result<Vec<HostStatus>> {
     let running = queue
         .list(&JobFilter {
             state: Some(JobState::Running),
@@ -110,7 +154,7 @@ pub async fn build(
         })
         .await?;
     let now = time::OffsetDateTime::now_utc();
-    let hosts = hosts
+    Ok(hosts
         .list(Duration::from_secs(3600))
         .await?
         .into_iter()
@@ -133,42 +177,35 @@ pub async fn build(
             seconds_since_heartbeat: ((now - host.heartbeat_at).as_seconds_f64()).max(0.0),
             stopped: host.stopped_at.is_some(),
         })
-        .collect();
-    let totals = queue
-        .counts()
-        .await?
-        .into_iter()
-        .map(|(s, n)| (s.as_str().to_string(), n))
-        .collect();
+        .collect())
+}
 
+impl CharacterModels {
+    fn none(character: &str) -> Self {
+        CharacterModels {
+            character: character.to_string(),
+            active_version: None,
+            active_skill: None,
+            latest_version: None,
+            versions: 0,
+            rejected: 0,
+            training_error: None,
+        }
+    }
+}
+
+/// The models of every configured character (none yet included) and of any other in the store.
+async fn character_models(
+    models: &ModelStore,
+    characters: impl Iterator<Item = &String>,
+) -> audio2rig_jobs::Result<BTreeMap<String, CharacterModels>> {
     let mut per_character: BTreeMap<String, CharacterModels> = characters
-        .map(|c| {
-            (
-                c.clone(),
-                CharacterModels {
-                    character: c.clone(),
-                    active_version: None,
-                    active_skill: None,
-                    latest_version: None,
-                    versions: 0,
-                    rejected: 0,
-                    training_error: None,
-                },
-            )
-        })
+        .map(|c| (c.clone(), CharacterModels::none(c)))
         .collect();
     for m in models.list(None).await? {
         let entry = per_character
             .entry(m.character.clone())
-            .or_insert_with(|| CharacterModels {
-                character: m.character.clone(),
-                active_version: None,
-                active_skill: None,
-                latest_version: None,
-                versions: 0,
-                rejected: 0,
-                training_error: None,
-            });
+            .or_insert_with(|| CharacterModels::none(&m.character));
         entry.versions += 1;
         entry.latest_version = Some(entry.latest_version.unwrap_or(0).max(m.version));
         match m.state {
@@ -180,8 +217,14 @@ pub async fn build(
             _ => {}
         }
     }
+    Ok(per_character)
+}
 
-    // The newest training job of each character: dead means its training keeps failing.
+/// The newest training job of each character: dead means its training keeps failing.
+async fn add_training_errors(
+    queue: &Queue,
+    per_character: &mut BTreeMap<String, CharacterModels>,
+) -> audio2rig_jobs::Result<()> {
     let mut seen = std::collections::BTreeSet::new();
     for job in queue
         .list(&JobFilter {
@@ -207,7 +250,13 @@ pub async fn build(
             ));
         }
     }
+    Ok(())
+}
 
+/// Character -> shot status -> count.
+async fn shot_counts(
+    shots: &Shots,
+) -> audio2rig_jobs::Result<BTreeMap<String, BTreeMap<String, u64>>> {
     let mut shot_counts: BTreeMap<String, BTreeMap<String, u64>> = BTreeMap::new();
     for s in shots.list(None, None).await? {
         *shot_counts
@@ -216,7 +265,14 @@ pub async fn build(
             .entry(s.status.as_str().to_string())
             .or_default() += 1;
     }
+    Ok(shot_counts)
+}
 
+/// The running daemon's recent errors, then the last dead jobs: 20 at most.
+async fn last_errors(
+    queue: &Queue,
+    live: Option<&Handle>,
+) -> audio2rig_jobs::Result<Vec<RecentError>> {
     let mut last_errors: Vec<RecentError> = live.map(|h| h.recent_errors()).unwrap_or_default();
     for job in queue
         .list(&JobFilter {
@@ -243,8 +299,11 @@ pub async fn build(
         });
     }
     last_errors.truncate(20);
+    Ok(last_errors)
+}
 
-    let daemon = live.map(|h| DaemonInfo {
+fn daemon_info(h: &Handle) -> DaemonInfo {
+    DaemonInfo {
         pid: std::process::id(),
         started_at: audio2rig_core::formats::publish::rfc3339_utc(h.started_at),
         uptime_seconds: h.started_at.elapsed().map(|d| d.as_secs()).unwrap_or(0),
@@ -256,27 +315,7 @@ pub async fn build(
             .collect(),
         watcher: format!("{:?}", h.config.watcher),
         api: h.api_address().map(|a| a.to_string()),
-    });
-    let waiting_drops = live
-        .map(|h| {
-            h.waiting_drops()
-                .into_iter()
-                .map(|(wav, character)| WaitingDrop {
-                    wav: wav.display().to_string(),
-                    character,
-                })
-                .collect()
-        })
-        .unwrap_or_default();
-    Ok(StatusReport {
-        daemon,
-        queue: QueueStatus { depth, totals },
-        models: per_character.into_values().collect(),
-        shots: shot_counts,
-        waiting_drops,
-        last_errors,
-        hosts,
-    })
+    }
 }
 
 /// The running daemon's report.
