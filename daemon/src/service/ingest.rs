@@ -17,7 +17,7 @@ use tracing::{debug, info};
 use crate::service::jobs::ingest::{IngestJob, IngestPayload};
 use crate::service::prometheus::inc;
 use crate::service::state::Handle;
-use crate::show::layout::PUBLISH_FILE;
+use crate::show::layout::{PUBLISH_FILE, PublishAddress};
 
 /// The log target this code had before daemon/src was split into folders (log lines stay as
 /// they were).
@@ -140,45 +140,11 @@ impl Publishes {
             self.waiting.remove(&dir);
             return;
         }
-        if (
-            p.character.as_str(),
-            p.seq.as_str(),
-            p.shot.as_str(),
-            p.publish_version,
-        ) != (
-            addr.character.as_str(),
-            addr.seq.as_str(),
-            addr.shot.as_str(),
-            addr.version,
-        ) {
-            let reason = format!(
-                "publish.json says {}/{}/{} v{:03} but the folder is {}/{}/{} v{:03}",
-                p.seq,
-                p.shot,
-                p.character,
-                p.publish_version,
-                addr.seq,
-                addr.shot,
-                addr.character,
-                addr.version
-            );
+        if let Some(reason) = mismatch(&p, &addr) {
             self.record_invalid(&dir, &addr, &p.files, reason).await;
             return;
         }
-        let check_dir = dir.clone();
-        let check = p.clone();
-        let roots = h.config.roots.clone();
-        let verified = tokio::task::spawn_blocking(move || {
-            crate::service::confine::check_publish(&roots, &check_dir, &check)
-                .map_err(|e| (true, e.to_string()))?;
-            check
-                .verify_files(&check_dir)
-                .map_err(|e| (false, e.to_string()))
-        })
-        .await
-        .map_err(|e| (false, e.to_string()))
-        .and_then(|r| r);
-        match verified {
+        match verify(h.config.roots.clone(), &dir, &p).await {
             Ok(()) => {}
             Err((true, reason)) => {
                 // A file that links out of the roots is never read: invalid at once.
@@ -192,6 +158,13 @@ impl Publishes {
             }
         }
         self.waiting.remove(&dir);
+        self.record(root, dir, p, hash).await;
+    }
+
+    /// Records a complete version folder, and validates it (an ingest job) when it is new, or
+    /// invalid only for want of a character config that has been added since.
+    async fn record(&mut self, root: usize, dir: PathBuf, p: publish::Publish, hash: String) {
+        let h = self.handle.clone();
         let new = NewShot {
             path: dir.display().to_string(),
             character: p.character.clone(),
@@ -241,10 +214,15 @@ impl Publishes {
             publish_version: p.publish_version,
             content_sha256: hash.clone(),
         };
-        let job = match IngestJob::job(&payload) {
+        self.enqueue(&dir, &payload, &hash, revalidate).await;
+    }
+
+    async fn enqueue(&mut self, dir: &Path, payload: &IngestPayload, hash: &str, revalidate: bool) {
+        let h = &self.handle;
+        let job = match IngestJob::job(payload) {
             Ok(job) => job,
             Err(e) => {
-                h.record_error("publish", Some(&dir), format!("cannot encode the job: {e}"));
+                h.record_error("publish", Some(dir), format!("cannot encode the job: {e}"));
                 return;
             }
         };
@@ -259,8 +237,8 @@ impl Publishes {
             }
             Ok(_) => {}
             Err(e) => {
-                self.known.remove(&dir);
-                h.record_error("publish", Some(&dir), format!("cannot enqueue: {e}"));
+                self.known.remove(dir);
+                h.record_error("publish", Some(dir), format!("cannot enqueue: {e}"));
             }
         }
     }
@@ -324,4 +302,55 @@ impl Publishes {
         }
         h.record_error("publish", Some(dir), reason);
     }
+}
+
+/// Why a publish.json does not match the folder it is in (character, seq, shot, version), if it
+/// does not.
+fn mismatch(p: &publish::Publish, addr: &PublishAddress) -> Option<String> {
+    let said = (
+        p.character.as_str(),
+        p.seq.as_str(),
+        p.shot.as_str(),
+        p.publish_version,
+    );
+    let folder = (
+        addr.character.as_str(),
+        addr.seq.as_str(),
+        addr.shot.as_str(),
+        addr.version,
+    );
+    (said != folder).then(|| {
+        format!(
+            "publish.json says {}/{}/{} v{:03} but the folder is {}/{}/{} v{:03}",
+            p.seq,
+            p.shot,
+            p.character,
+            p.publish_version,
+            addr.seq,
+            addr.shot,
+            addr.character,
+            addr.version
+        )
+    })
+}
+
+/// The folder's files, off the async workers: inside the roots (else `(true, why)`: invalid at
+/// once) and matching their sha256 (else `(false, why)`: maybe still being copied).
+async fn verify(
+    roots: Vec<PathBuf>,
+    dir: &Path,
+    p: &publish::Publish,
+) -> Result<(), (bool, String)> {
+    let check_dir = dir.to_path_buf();
+    let check = p.clone();
+    tokio::task::spawn_blocking(move || {
+        crate::service::confine::check_publish(&roots, &check_dir, &check)
+            .map_err(|e| (true, e.to_string()))?;
+        check
+            .verify_files(&check_dir)
+            .map_err(|e| (false, e.to_string()))
+    })
+    .await
+    .map_err(|e| (false, e.to_string()))
+    .and_then(|r| r)
 }
