@@ -21,6 +21,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use crate::commands::eval::{self, EvalOptions, EvalReport};
 use crate::service::config::Config;
 use crate::service::daemon::Daemon;
+use crate::service::engine::Effort;
 use crate::service::state::{DaemonOptions, Handle};
 use crate::show::layout::{Layout, PublishRequest, keys_path, maya_anim_path, write_publish};
 
@@ -44,7 +45,11 @@ pub fn run(args: DemoArgs, device: tch::Device) -> anyhow::Result<()> {
     );
     let outcome = run_demo(&DemoOptions {
         out: args.out,
-        effort: if args.quick { "quick" } else { "full" },
+        effort: if args.quick {
+            Effort::Quick
+        } else {
+            Effort::Full
+        },
         progress: !args.quiet,
         device: if device.is_cuda() {
             audio2rig_core::device::DeviceChoice::Cuda
@@ -77,7 +82,7 @@ pub struct DemoOptions {
     pub shots: usize,
     pub seconds_per_shot: f64,
     /// The daemon's training effort: `full` (the measured defaults) or `quick` (the tests').
-    pub effort: &'static str,
+    pub effort: Effort,
     pub progress: bool,
     pub device: audio2rig_core::device::DeviceChoice,
 }
@@ -88,7 +93,7 @@ impl Default for DemoOptions {
             out: PathBuf::from("audio2rig-demo"),
             shots: 5,
             seconds_per_shot: 15.0,
-            effort: "full",
+            effort: Effort::Full,
             progress: true,
             device: audio2rig_core::device::DeviceChoice::Cpu,
         }
@@ -151,7 +156,8 @@ pub struct DemoOutcome {
 
 /// The daemon's config for the demo show: quick timings, the demo's character, drops keyed for
 /// it (the held-out shot has no publish of its own).
-fn daemon_config(effort: &str) -> String {
+fn daemon_config(effort: Effort) -> String {
+    let effort = effort.as_str();
     format!(
         r#"# The demo's daemon (docs/daemon.md has every key).
 roots = ["show"]

@@ -52,9 +52,9 @@ pub struct TrainRequest<'a> {
     /// The active model's bundle: fine-tune from it (incremental retraining); `None` trains from
     /// scratch (the first model, the nightly full retrain).
     pub parent: Option<&'a [u8]>,
-    /// `quick`, `normal` or `full` (config `training.effort`), and an optional cap on the
-    /// epochs of every network.
-    pub effort: &'a str,
+    /// The training effort (config `training.effort`), and an optional cap on the epochs of
+    /// every network.
+    pub effort: Effort,
     pub steps: Option<u32>,
     /// Where the networks run.
     pub device: DeviceChoice,
@@ -74,24 +74,55 @@ pub struct Trained {
 /// The model kind this engine writes, recorded in every manifest.
 pub const ENGINE: &str = "nets-1";
 
-/// The training config of an effort: `quick` is the core's tiny config (tests, smoke runs),
-/// `full` the measured defaults, `normal` the default networks on schedules half as long.
-/// `steps` caps every network's epochs.
-pub fn train_config(effort: &str, steps: Option<u32>) -> Result<TrainConfig> {
+/// A size of training effort (config `training.effort`): `quick` is the core's tiny config
+/// (tests, smoke runs), `full` the measured defaults, `normal` (the default) the default networks
+/// on schedules half as long.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Effort {
+    Quick,
+    #[default]
+    Normal,
+    Full,
+}
+
+impl Effort {
+    /// As written in the config (and recorded in a model's metrics).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Effort::Quick => "quick",
+            Effort::Normal => "normal",
+            Effort::Full => "full",
+        }
+    }
+}
+
+impl std::str::FromStr for Effort {
+    type Err = String;
+
+    /// `quick`, `normal` or `full`; anything else is an error that names it.
+    fn from_str(text: &str) -> std::result::Result<Effort, String> {
+        match text {
+            "quick" => Ok(Effort::Quick),
+            "normal" => Ok(Effort::Normal),
+            "full" => Ok(Effort::Full),
+            other => Err(format!(
+                "{other:?}: expected \"quick\", \"normal\" or \"full\""
+            )),
+        }
+    }
+}
+
+/// The training config of an effort (see [`Effort`]); `steps` caps every network's epochs.
+pub fn train_config(effort: Effort, steps: Option<u32>) -> TrainConfig {
     let mut config = match effort {
-        "quick" => TrainConfig::tiny(),
-        "full" => TrainConfig::default(),
-        "normal" => {
+        Effort::Quick => TrainConfig::tiny(),
+        Effort::Full => TrainConfig::default(),
+        Effort::Normal => {
             let mut c = TrainConfig::default();
             for s in schedules(&mut c) {
                 s.epochs = s.epochs.div_ceil(2);
             }
             c
-        }
-        other => {
-            return Err(EngineError::Invalid(format!(
-                "training effort {other:?}: expected quick, normal or full"
-            )));
         }
     };
     if let Some(steps) = steps {
@@ -99,7 +130,7 @@ pub fn train_config(effort: &str, steps: Option<u32>) -> Result<TrainConfig> {
             s.epochs = s.epochs.min(steps.max(1) as usize);
         }
     }
-    Ok(config)
+    config
 }
 
 fn schedules(c: &mut TrainConfig) -> [&mut Schedule; 3] {
@@ -135,7 +166,7 @@ pub fn train(req: &TrainRequest<'_>) -> Result<Trained> {
             req.takes.len()
         )));
     }
-    let config = train_config(req.effort, req.steps)?;
+    let config = train_config(req.effort, req.steps);
     let device = req.device.resolve()?;
     let mut metrics = BTreeMap::new();
     // A parent this build cannot read (a damaged bundle, another format) must not block
@@ -177,7 +208,7 @@ pub fn train(req: &TrainRequest<'_>) -> Result<Trained> {
     let h = &bundle.header;
     let skill = validation_skill(h);
     metrics.insert("engine".into(), ENGINE.into());
-    metrics.insert("effort".into(), req.effort.into());
+    metrics.insert("effort".into(), req.effort.as_str().into());
     metrics.insert("bundle_id".into(), h.id.clone().into());
     metrics.insert("takes".into(), h.manifest.len().into());
     metrics.insert(
@@ -366,19 +397,20 @@ mod tests {
 
     #[test]
     fn efforts_map_to_configs_and_steps_cap_the_epochs() {
-        assert_eq!(train_config("quick", None).unwrap(), TrainConfig::tiny());
-        assert_eq!(train_config("full", None).unwrap(), TrainConfig::default());
-        let normal = train_config("normal", None).unwrap();
+        assert_eq!(train_config(Effort::Quick, None), TrainConfig::tiny());
+        assert_eq!(train_config(Effort::Full, None), TrainConfig::default());
+        let normal = train_config(Effort::Normal, None);
         let full = TrainConfig::default();
         assert!(normal.audio.schedule.epochs < full.audio.schedule.epochs);
         assert_eq!(normal.audio.encoder, full.audio.encoder);
-        let capped = train_config("full", Some(3)).unwrap();
+        let capped = train_config(Effort::Full, Some(3));
         assert_eq!(capped.cvae.schedule.epochs, 3);
         assert_eq!(capped.keys.schedule.epochs, 3);
-        assert!(matches!(
-            train_config("huge", None),
-            Err(EngineError::Invalid(_))
-        ));
+        for effort in [Effort::Quick, Effort::Normal, Effort::Full] {
+            assert_eq!(effort.as_str().parse::<Effort>(), Ok(effort));
+        }
+        let e = "huge".parse::<Effort>().unwrap_err();
+        assert_eq!(e, "\"huge\": expected \"quick\", \"normal\" or \"full\"");
     }
 
     #[test]
@@ -409,7 +441,7 @@ mod tests {
             takes,
             publish_sha256: shas,
             parent: None,
-            effort: "quick",
+            effort: Effort::Quick,
             steps: None,
             device: DeviceChoice::Cpu,
             cancel,

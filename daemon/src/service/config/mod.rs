@@ -155,7 +155,7 @@ pub struct TrainingConfig {
     /// Retired and rejected bundles kept per character (older ones are pruned; metadata stays).
     pub keep_versions: usize,
     /// Passed to the learning core: a size of training effort (`quick`, `normal`, `full`).
-    pub effort: String,
+    pub effort: crate::service::engine::Effort,
     /// Training steps, overriding the effort's default.
     pub steps: Option<u32>,
 }

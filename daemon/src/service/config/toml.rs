@@ -15,6 +15,7 @@ use super::{
     ApiConfig, Config, ConfigError, DEFAULT_API_ADDRESS, DEFAULT_WAV_MAX_BYTES, LimitsConfig,
     MAX_WAV_MAX_BYTES, QueueSettings, ResultsConfig, Role, TrainingConfig, Watcher, WorkersConfig,
 };
+use crate::service::engine::Effort;
 use crate::show::layout::{Layout, Patterns};
 
 // The file as written: everything optional but the roots.
@@ -379,13 +380,10 @@ impl Reader<'_> {
             Some("") | Some("off") => None,
             Some(v) => Some(parse_hhmm(v).map_err(|m| self.invalid("training.retry_dead", m))?),
         };
-        let effort = t.effort.clone().unwrap_or_else(|| "normal".into());
-        if !["quick", "normal", "full"].contains(&effort.as_str()) {
-            return Err(self.invalid(
-                "training.effort",
-                format!("{effort:?}: expected \"quick\", \"normal\" or \"full\""),
-            ));
-        }
+        let effort = match t.effort.as_deref() {
+            None => Effort::default(),
+            Some(v) => v.parse().map_err(|m| self.invalid("training.effort", m))?,
+        };
         let gate_tolerance = t.gate_tolerance.unwrap_or(0.01);
         if !(gate_tolerance.is_finite() && gate_tolerance >= 0.0) {
             return Err(self.invalid("training.gate_tolerance", "must be >= 0".into()));

@@ -5,8 +5,8 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use audio2rig_jobs::{
-    GateOutcome, JobContext, JobError, JobKind, NewModel, Shot, ShotRef, ShotStatus, Task,
-    TrainingManifest, ValidationMetrics,
+    GateOutcome, JobContext, JobError, JobKind, ModelBundle, NewModel, Shot, ShotRef, ShotStatus,
+    Task, TrainingManifest, ValidationMetrics,
 };
 use serde::{Deserialize, Serialize};
 use tracing::{Instrument, info, info_span, warn};
@@ -191,53 +191,9 @@ async fn train(h: Handle, ctx: JobContext, p: TrainPayload) -> Result<serde_json
     if p.mode == Mode::Incremental && latest.as_deref() == Some(&hash) {
         return Ok(serde_json::json!({"skipped": "a model of this data exists"}));
     }
-    let parent = match p.mode {
-        Mode::Incremental => match h.models.load_active(&p.character).await {
-            Ok(b) => Some(b),
-            Err(audio2rig_jobs::Error::NoActiveModel { .. }) => None,
-            Err(e) => {
-                warn!(target: LOG, "cannot load the active model, training from scratch: {e}");
-                None
-            }
-        },
-        Mode::Full => None,
-    };
-    let cancel = Arc::new(AtomicBool::new(false));
+    let parent = parent_model(&h, &p).await;
     let started = std::time::Instant::now();
-    let work = {
-        let cancel = cancel.clone();
-        let shots = shots.clone();
-        let character = character.clone();
-        let parent_bytes = parent.as_ref().map(|b| b.bytes.clone());
-        let effort = h.config.training.effort.clone();
-        let steps = h.config.training.steps;
-        let device = h.options.device;
-        let roots = h.config.roots.clone();
-        let paths = h.config.paths.clone();
-        super::blocking("training task", move || {
-            let (takes, publish_sha256, failed) = load_takes(&roots, &paths, &shots);
-            let trained = engine::train(&TrainRequest {
-                character: &character,
-                takes: &takes,
-                publish_sha256: &publish_sha256,
-                device,
-                parent: parent_bytes.as_deref(),
-                effort: &effort,
-                steps,
-                cancel: &cancel,
-            });
-            (trained, failed)
-        })
-    };
-    let (trained, failed) = tokio::select! {
-        r = work => r.map_err(|e| JobError::retryable(format!("training task failed: {e}")))?,
-        _ = ctx.cancellation().cancelled() => {
-            // Shutdown (or the job was cancelled): stop the training at its next check and hand
-            // the job back; it starts over at the next start.
-            cancel.store(true, Ordering::Relaxed);
-            return Err(JobError::retryable("stopped: the daemon is shutting down"));
-        }
-    };
+    let (trained, failed) = run_training(&h, &ctx, character, &shots, parent.as_ref()).await?;
     for (shot, reason) in &failed {
         let _ = h
             .shots
@@ -257,6 +213,97 @@ async fn train(h: Handle, ctx: JobContext, p: TrainPayload) -> Result<serde_json
         .iter()
         .filter(|s| !failed.iter().any(|(f, _)| f.id == s.id))
         .collect();
+    let skill = trained.skill;
+    let version = save(&h, &p, parent.as_ref(), trained, &used, started).await?;
+    inc(&h.metrics.trainings);
+    let result = promote(&h, &p.character, version, skill).await?;
+    if let Err(e) = h
+        .models
+        .prune(&p.character, h.config.training.keep_versions)
+        .await
+    {
+        warn!(target: LOG, "cannot prune old models: {e}");
+    }
+    info!(target: LOG,
+        version,
+        skill,
+        seconds = started.elapsed().as_secs_f64(),
+        shots = used.len(),
+        "trained"
+    );
+    Ok(result)
+}
+
+/// The model an incremental training fine-tunes: the active one, if any (a full training, or one
+/// whose active model cannot be loaded, starts from scratch).
+async fn parent_model(h: &Handle, p: &TrainPayload) -> Option<ModelBundle> {
+    match p.mode {
+        Mode::Incremental => match h.models.load_active(&p.character).await {
+            Ok(b) => Some(b),
+            Err(audio2rig_jobs::Error::NoActiveModel { .. }) => None,
+            Err(e) => {
+                warn!(target: LOG, "cannot load the active model, training from scratch: {e}");
+                None
+            }
+        },
+        Mode::Full => None,
+    }
+}
+
+/// The takes read and the networks trained off the async workers; stopped at the next check
+/// when the job is cancelled (shutdown). Also the shots whose takes could not be read, and why.
+async fn run_training(
+    h: &Handle,
+    ctx: &JobContext,
+    character: audio2rig_core::character::Character,
+    shots: &[Shot],
+    parent: Option<&ModelBundle>,
+) -> Result<(engine::Result<engine::Trained>, Vec<(Shot, String)>), JobError> {
+    let cancel = Arc::new(AtomicBool::new(false));
+    let work = {
+        let cancel = cancel.clone();
+        let shots = shots.to_vec();
+        let parent_bytes = parent.map(|b| b.bytes.clone());
+        let effort = h.config.training.effort;
+        let steps = h.config.training.steps;
+        let device = h.options.device;
+        let roots = h.config.roots.clone();
+        let paths = h.config.paths.clone();
+        super::blocking("training task", move || {
+            let (takes, publish_sha256, failed) = load_takes(&roots, &paths, &shots);
+            let trained = engine::train(&TrainRequest {
+                character: &character,
+                takes: &takes,
+                publish_sha256: &publish_sha256,
+                device,
+                parent: parent_bytes.as_deref(),
+                effort,
+                steps,
+                cancel: &cancel,
+            });
+            (trained, failed)
+        })
+    };
+    tokio::select! {
+        r = work => r.map_err(|e| JobError::retryable(format!("training task failed: {e}"))),
+        _ = ctx.cancellation().cancelled() => {
+            // Shutdown (or the job was cancelled): stop the training at its next check and hand
+            // the job back; it starts over at the next start.
+            cancel.store(true, Ordering::Relaxed);
+            Err(JobError::retryable("stopped: the daemon is shutting down"))
+        }
+    }
+}
+
+/// Saves the candidate with its metrics and manifest (the shots it learnt from); its version.
+async fn save(
+    h: &Handle,
+    p: &TrainPayload,
+    parent: Option<&ModelBundle>,
+    trained: engine::Trained,
+    used: &[&Shot],
+    started: std::time::Instant,
+) -> Result<u32, JobError> {
     let used_owned: Vec<Shot> = used.iter().map(|s| (*s).clone()).collect();
     let other = TrainedOn {
         data_hash: data_hash(&used_owned),
@@ -273,7 +320,7 @@ async fn train(h: Handle, ctx: JobContext, p: TrainPayload) -> Result<serde_json
         .models
         .save(NewModel {
             character: p.character.clone(),
-            parent_version: parent.as_ref().map(|b| b.info.version),
+            parent_version: parent.map(|b| b.info.version),
             bundle: trained.bundle,
             metrics: ValidationMetrics {
                 skill: trained.skill,
@@ -291,34 +338,28 @@ async fn train(h: Handle, ctx: JobContext, p: TrainPayload) -> Result<serde_json
             },
         })
         .await?;
-    inc(&h.metrics.trainings);
-    let outcome = h.models.promote(&p.character, info.version).await?;
-    let result = match &outcome {
+    Ok(info.version)
+}
+
+/// The gate: the candidate becomes the active model, or is rejected; the job's result says which.
+async fn promote(
+    h: &Handle,
+    character: &str,
+    version: u32,
+    skill: f64,
+) -> Result<serde_json::Value, JobError> {
+    let outcome = h.models.promote(character, version).await?;
+    Ok(match &outcome {
         GateOutcome::Promoted {
             version, reason, ..
         } => {
             inc(&h.metrics.models_promoted);
-            h.model_activated(&p.character, *version);
-            serde_json::json!({"version": version, "promoted": true, "reason": reason, "skill": trained.skill})
+            h.model_activated(character, *version);
+            serde_json::json!({"version": version, "promoted": true, "reason": reason, "skill": skill})
         }
         GateOutcome::Rejected { version, reason } => {
             inc(&h.metrics.models_rejected);
-            serde_json::json!({"version": version, "promoted": false, "reason": reason, "skill": trained.skill})
+            serde_json::json!({"version": version, "promoted": false, "reason": reason, "skill": skill})
         }
-    };
-    if let Err(e) = h
-        .models
-        .prune(&p.character, h.config.training.keep_versions)
-        .await
-    {
-        warn!(target: LOG, "cannot prune old models: {e}");
-    }
-    info!(target: LOG,
-        version = info.version,
-        skill = trained.skill,
-        seconds = started.elapsed().as_secs_f64(),
-        shots = used.len(),
-        "trained"
-    );
-    Ok(result)
+    })
 }
