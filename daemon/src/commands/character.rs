@@ -103,17 +103,7 @@ pub fn run(args: CharacterArgs) -> anyhow::Result<()> {
 
 /// Reads the publishes (their anim.json) and sorts their channels by the config's parts.
 pub fn check(publishes: &[PathBuf], config: Option<&Path>) -> Result<CheckReport> {
-    let mut found = Vec::new();
-    for path in publishes {
-        let f = takes::find_publishes(path)?;
-        if f.is_empty() {
-            return Err(Error::Invalid(format!(
-                "{}: no publish.json found under it",
-                path.display()
-            )));
-        }
-        found.extend(f);
-    }
+    let found = find_all(publishes)?;
     let names: std::collections::BTreeSet<&str> =
         found.iter().map(|f| f.publish.character.as_str()).collect();
     if names.len() > 1 {
@@ -123,31 +113,8 @@ pub fn check(publishes: &[PathBuf], config: Option<&Path>) -> Result<CheckReport
         )));
     }
     let name = names.into_iter().next().unwrap_or("character").to_string();
-    let mut fps = None;
-    // Per channel: every value of every publish, and its curve type.
-    let mut values: Vec<(String, Vec<f64>, CurveType)> = Vec::new();
-    let mut labels: BTreeMap<String, usize> = BTreeMap::new();
-    let mut frames = 0;
-    for f in &found {
-        let a = anim::read(&f.dir.join(&f.publish.anim))?;
-        fps.get_or_insert(a.fps);
-        frames += a.frame_count();
-        for label in f.publish.emotion.keys() {
-            *labels.entry(label.clone()).or_default() += 1;
-        }
-        for c in &a.channels {
-            let v = if c.samples.is_empty() {
-                curve::sample(&c.keys, a.start_frame as f64, a.frame_count())
-            } else {
-                c.samples.clone()
-            };
-            match values.iter_mut().find(|(n, _, _)| *n == c.name) {
-                Some(entry) => entry.1.extend(v),
-                None => values.push((c.name.clone(), v, a.curve_type(&c.name))),
-            }
-        }
-    }
-    let fps = fps.unwrap_or(24.0);
+    let g = gather(&found)?;
+    let fps = g.fps.unwrap_or(24.0);
     let (character, source) = match config {
         Some(path) => {
             let c = Character::read(path)?;
@@ -162,62 +129,20 @@ pub fn check(publishes: &[PathBuf], config: Option<&Path>) -> Result<CheckReport
         }
         None => (Character::new(name.clone(), fps), "default".to_string()),
     };
-    let channel = |(n, v, t): &(String, Vec<f64>, CurveType)| {
-        let (min, max) = v
-            .iter()
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &x| {
-                (lo.min(x), hi.max(x))
-            });
-        let mean = v.iter().sum::<f64>() / v.len().max(1) as f64;
-        let var = v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / v.len().max(1) as f64;
-        ChannelReport {
-            name: n.clone(),
-            moves: max - min > STILL_RANGE,
-            min,
-            max,
-            std: var.sqrt(),
-            curve_type: *t,
-        }
-    };
     let min_part_std = TrainConfig::default().min_part_std;
     let parts = character
         .parts
         .iter()
-        .map(|part| {
-            let channels: Vec<ChannelReport> = values
-                .iter()
-                .filter(|v| character.part_of(&v.0).is_some_and(|p| p.name == part.name))
-                .map(channel)
-                .collect();
-            let moving: Vec<&ChannelReport> = channels.iter().filter(|c| c.moves).collect();
-            let largest = moving.iter().map(|c| c.std).fold(0.0, f64::max);
-            let skipped = if channels.is_empty() {
-                Some("no channel of the publishes belongs to it".to_string())
-            } else if moving.is_empty() {
-                Some(format!("none of its {} channels moves", channels.len()))
-            } else if largest < min_part_std {
-                Some(format!(
-                    "its moving channels barely move (largest std {largest:.4} < \
-                     min_part_std {min_part_std}): held at their mean"
-                ))
-            } else {
-                None
-            };
-            PartReport {
-                name: part.name.clone(),
-                patterns: part.patterns.clone(),
-                smooth: part.smooth,
-                channels,
-                skipped,
-            }
-        })
+        .map(|part| part_report(&character, part, &g.values, min_part_std))
         .collect();
-    let ignored = values
+    let ignored = g
+        .values
         .iter()
         .filter(|v| character.part_of(&v.0).is_none())
-        .map(channel)
+        .map(channel_report)
         .collect();
-    let unknown_labels = labels
+    let unknown_labels = g
+        .labels
         .keys()
         .filter(|l| !character.emotions.contains(l))
         .cloned()
@@ -226,14 +151,125 @@ pub fn check(publishes: &[PathBuf], config: Option<&Path>) -> Result<CheckReport
         character: character.name.clone(),
         config: source,
         publishes: found.len(),
-        frames,
+        frames: g.frames,
         fps,
         emotions: character.emotions.clone(),
         parts,
         ignored,
-        labels,
+        labels: g.labels,
         unknown_labels,
     })
+}
+
+/// The publishes under each path (each path must hold one at least).
+fn find_all(publishes: &[PathBuf]) -> Result<Vec<takes::Found>> {
+    let mut found = Vec::new();
+    for path in publishes {
+        let f = takes::find_publishes(path)?;
+        if f.is_empty() {
+            return Err(Error::Invalid(format!(
+                "{}: no publish.json found under it",
+                path.display()
+            )));
+        }
+        found.extend(f);
+    }
+    Ok(found)
+}
+
+/// A channel of the publishes: its name, every value of every publish, and its curve type.
+type ChannelValues = (String, Vec<f64>, CurveType);
+
+/// What the publishes hold, together.
+struct Gathered {
+    /// The first publish's.
+    fps: Option<f64>,
+    values: Vec<ChannelValues>,
+    /// Emotion label -> publishes with it.
+    labels: BTreeMap<String, usize>,
+    frames: usize,
+}
+
+fn gather(found: &[takes::Found]) -> Result<Gathered> {
+    let mut g = Gathered {
+        fps: None,
+        values: Vec::new(),
+        labels: BTreeMap::new(),
+        frames: 0,
+    };
+    for f in found {
+        let a = anim::read(&f.dir.join(&f.publish.anim))?;
+        g.fps.get_or_insert(a.fps);
+        g.frames += a.frame_count();
+        for label in f.publish.emotion.keys() {
+            *g.labels.entry(label.clone()).or_default() += 1;
+        }
+        for c in &a.channels {
+            let v = if c.samples.is_empty() {
+                curve::sample(&c.keys, a.start_frame as f64, a.frame_count())
+            } else {
+                c.samples.clone()
+            };
+            match g.values.iter_mut().find(|(n, _, _)| *n == c.name) {
+                Some(entry) => entry.1.extend(v),
+                None => g.values.push((c.name.clone(), v, a.curve_type(&c.name))),
+            }
+        }
+    }
+    Ok(g)
+}
+
+fn channel_report((n, v, t): &ChannelValues) -> ChannelReport {
+    let (min, max) = v
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &x| {
+            (lo.min(x), hi.max(x))
+        });
+    let mean = v.iter().sum::<f64>() / v.len().max(1) as f64;
+    let var = v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / v.len().max(1) as f64;
+    ChannelReport {
+        name: n.clone(),
+        moves: max - min > STILL_RANGE,
+        min,
+        max,
+        std: var.sqrt(),
+        curve_type: *t,
+    }
+}
+
+/// A part's channels, and why it is skipped (held at its mean), if it is.
+fn part_report(
+    character: &Character,
+    part: &audio2rig_core::character::Part,
+    values: &[ChannelValues],
+    min_part_std: f64,
+) -> PartReport {
+    let channels: Vec<ChannelReport> = values
+        .iter()
+        .filter(|v| character.part_of(&v.0).is_some_and(|p| p.name == part.name))
+        .map(channel_report)
+        .collect();
+    let moving: Vec<&ChannelReport> = channels.iter().filter(|c| c.moves).collect();
+    let largest = moving.iter().map(|c| c.std).fold(0.0, f64::max);
+    let skipped = if channels.is_empty() {
+        Some("no channel of the publishes belongs to it".to_string())
+    } else if moving.is_empty() {
+        Some(format!("none of its {} channels moves", channels.len()))
+    } else if largest < min_part_std {
+        Some(format!(
+            "its moving channels barely move (largest std {largest:.4} < \
+             min_part_std {min_part_std}): held at their mean"
+        ))
+    } else {
+        None
+    };
+    PartReport {
+        name: part.name.clone(),
+        patterns: part.patterns.clone(),
+        smooth: part.smooth,
+        channels,
+        skipped,
+    }
 }
 
 /// The report for a person.

@@ -359,6 +359,17 @@ fn infer_blocking(
     if let Some((_, (_, anim))) = &published {
         keys.describe_from(anim);
     }
+    write_results(roots, p, keys, maya)
+}
+
+/// The key file (a new version of the drop's result), and the `.anim` and its selection `.mel`
+/// when asked for, written as one unit that also removes an old error file.
+fn write_results(
+    roots: &[PathBuf],
+    p: &InferPayload,
+    mut keys: keys::KeyFile,
+    maya: bool,
+) -> Result<Done, Failure> {
     let invalid = |e: audio2rig_core::Error| {
         Failure::Permanent(
             format!("the keys cannot be written: {e}"),
