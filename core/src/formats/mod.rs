@@ -1,6 +1,7 @@
 //! The file formats: our JSON formats (`audio2rig-anim`, `-publish`, `-keys`, the `-settings`
-//! sidecar; a contract, docs/design.md "Data formats", documented with examples in docs/formats.md)
-//! and the inputs and exports around them (NumPy `.npy`, Live Link Face CSV, Maya `.anim`).
+//! sidecar; a contract, docs/design.md "Data formats", documented with examples in docs/formats.md;
+//! and the daemon's `-error` files, docs/daemon.md) and the inputs and exports around them (NumPy
+//! `.npy`, Live Link Face CSV, Maya `.anim`).
 //!
 //! Every reader has `read(path)` plus `from_slice(bytes, name)` / `from_str(text, name)` for bytes
 //! that arrive without a file (HTTP); `name` only labels the errors. Every error says which file
@@ -8,6 +9,7 @@
 //! same folder, fsync, rename), so a reader never sees half a file.
 
 pub mod anim;
+pub mod error;
 mod json;
 pub mod keys;
 pub mod livelink;

@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use audio2rig_core::formats::keys;
+use audio2rig_core::formats::{error, keys};
 use axum::extract::{Path as UrlPath, State};
 use axum::http::StatusCode;
 use axum::response::{IntoResponse, Response};
@@ -81,9 +81,7 @@ fn shot_results(
                     .read(&file, MAX_RESULT_BYTES, "an error file")
                     .ok()
                     .and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok())
-                    .filter(|v| {
-                        v.get("format").and_then(|f| f.as_str()) == Some("audio2rig-error")
-                    });
+                    .filter(error::is_error_file);
                 errors_out.push(serde_json::json!({
                     "name": name, "path": path, "error": body,
                 }));

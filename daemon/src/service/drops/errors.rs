@@ -3,7 +3,7 @@
 
 use std::path::{Path, PathBuf};
 
-use serde::Serialize;
+use audio2rig_core::formats::error;
 use tracing::warn;
 
 use super::{LOG, drop_name, file_name};
@@ -64,18 +64,8 @@ pub(super) fn unresolved_report(
     }
 }
 
-/// `<name>.error.json` (format `audio2rig-error`, version 1).
-#[derive(Debug, Serialize)]
-pub struct ErrorReport {
-    pub message: String,
-    /// What the animator can do about it.
-    pub help: String,
-    /// `automatic` (nothing to do), `fix and drop again`.
-    pub retry: &'static str,
-    pub wav: String,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub character: Option<String>,
-}
+/// `<name>.error.json`: the format is the core's ([`audio2rig_core::formats::error`]).
+pub use audio2rig_core::formats::error::{ErrorReport, Retry};
 
 /// The error file of a drop waiting for its character's first model: automatic, unless that
 /// character's training keeps failing, which it then says (with when it is tried again).
@@ -102,7 +92,7 @@ pub(super) fn waiting_report(h: &Handle, wav: &Path, character: &str) -> ErrorRe
     ErrorReport {
         message,
         help,
-        retry: "automatic",
+        retry: Retry::Automatic,
         wav: file_name(wav),
         character: Some(character.to_string()),
     }
@@ -160,20 +150,8 @@ pub(crate) fn file_names(name: &str) -> (String, String, String) {
 /// it cannot be (the out/ folder leads outside them, a full disk) the failure is logged and kept
 /// for `status`.
 pub async fn write_error(h: &Handle, result_dir: &Path, name: &str, report: &ErrorReport) {
-    #[derive(Serialize)]
-    struct Envelope<'a> {
-        format: &'static str,
-        version: u32,
-        #[serde(flatten)]
-        report: &'a ErrorReport,
-        at: String,
-    }
-    let bytes = match serde_json::to_vec_pretty(&Envelope {
-        format: "audio2rig-error",
-        version: 1,
-        report,
-        at: crate::service::state::now_rfc3339(),
-    }) {
+    let at = crate::service::state::now_rfc3339();
+    let bytes = match error::to_vec(report, &at) {
         Ok(b) => b,
         Err(e) => {
             warn!(target: LOG, "cannot encode an error file: {e}");

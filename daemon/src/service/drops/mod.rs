@@ -43,7 +43,7 @@ mod read;
 use crate::show::character;
 use crate::show::layout;
 pub(crate) use errors::file_names;
-pub use errors::{ErrorReport, refresh_waiting, results_present, write_error};
+pub use errors::{ErrorReport, Retry, refresh_waiting, results_present, write_error};
 use errors::{unresolved_report, waiting_report};
 use read::read_drop;
 pub(crate) use read::{HELP_INSIDE, Read, ReadOk};
@@ -565,7 +565,7 @@ impl Tracker {
                 &ErrorReport {
                     message: message.into(),
                     help: help.into(),
-                    retry: "fix and drop again",
+                    retry: Retry::FixAndDropAgain,
                     wav: file_name(wav),
                     character: None,
                 },

@@ -14,7 +14,9 @@ use tracing::{Instrument, info, info_span, warn};
 
 use crate::service::config::LimitsConfig;
 use crate::service::confine::{self, Dir};
-use crate::service::drops::{ErrorReport, HELP_INSIDE, Sig, file_name, file_names, write_error};
+use crate::service::drops::{
+    ErrorReport, HELP_INSIDE, Retry, Sig, file_name, file_names, write_error,
+};
 use crate::service::engine::{self, InferRequest};
 use crate::service::prometheus::inc;
 use crate::service::state::{Handle, ModelError};
@@ -142,7 +144,7 @@ async fn run_infer(
             &ErrorReport {
                 message: message.clone(),
                 help: help.into(),
-                retry: "fix and drop again",
+                retry: Retry::FixAndDropAgain,
                 wav: file_name(&p.wav),
                 character: Some(p.character.clone()),
             },
@@ -177,7 +179,7 @@ pub async fn died_with_the_daemon(h: &Handle, job: &audio2rig_jobs::Job) {
             help: "Drop the WAV again (or touch it) to key it again; if it stops the daemon \
                    every time, report it with this file and the WAV."
                 .into(),
-            retry: "fix and drop again",
+            retry: Retry::FixAndDropAgain,
             wav: file_name(&p.wav),
             character: Some(p.character.clone()),
         },
