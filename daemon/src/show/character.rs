@@ -1,5 +1,5 @@
-//! Which character a WAV is keyed for: the one resolver that the drops (`service/drops.rs`) and the
-//! preview API (`service/api.rs`) share.
+//! Which character a WAV is keyed for: the one resolver that the drops (`service/drops/`) and the
+//! preview API (`service/api/preview.rs`) share.
 //!
 //! In order: the character the WAV names (its sidecar's `character`, or the request's), else the
 //! only character with a complete publish in the WAV's shot, else the config's
