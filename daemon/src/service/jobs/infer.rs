@@ -14,7 +14,9 @@ use tracing::{Instrument, info, info_span, warn};
 
 use crate::service::config::LimitsConfig;
 use crate::service::confine::{self, Dir};
-use crate::service::drops::{ErrorReport, HELP_INSIDE, Sig, file_name, file_names, write_error};
+use crate::service::drops::{
+    ErrorReport, HELP_INSIDE, Retry, Sig, file_name, file_names, write_error,
+};
 use crate::service::engine::{self, InferRequest};
 use crate::service::prometheus::inc;
 use crate::service::state::{Handle, ModelError};
@@ -142,7 +144,7 @@ async fn run_infer(
             &ErrorReport {
                 message: message.clone(),
                 help: help.into(),
-                retry: "fix and drop again",
+                retry: Retry::FixAndDropAgain,
                 wav: file_name(&p.wav),
                 character: Some(p.character.clone()),
             },
@@ -177,7 +179,7 @@ pub async fn died_with_the_daemon(h: &Handle, job: &audio2rig_jobs::Job) {
             help: "Drop the WAV again (or touch it) to key it again; if it stops the daemon \
                    every time, report it with this file and the WAV."
                 .into(),
-            retry: "fix and drop again",
+            retry: Retry::FixAndDropAgain,
             wav: file_name(&p.wav),
             character: Some(p.character.clone()),
         },
@@ -359,6 +361,17 @@ fn infer_blocking(
     if let Some((_, (_, anim))) = &published {
         keys.describe_from(anim);
     }
+    write_results(roots, p, keys, maya)
+}
+
+/// The key file (a new version of the drop's result), and the `.anim` and its selection `.mel`
+/// when asked for, written as one unit that also removes an old error file.
+fn write_results(
+    roots: &[PathBuf],
+    p: &InferPayload,
+    mut keys: keys::KeyFile,
+    maya: bool,
+) -> Result<Done, Failure> {
     let invalid = |e: audio2rig_core::Error| {
         Failure::Permanent(
             format!("the keys cannot be written: {e}"),
