@@ -1,7 +1,8 @@
 //! Training-time randomness drawn from a training run's own generator instead of libtorch's
 //! global one, so that networks can train on threads side by side and still give the same
-//! weights for the same seed (libtorch's generator is one for the process: threads drawing from
-//! it at once would take each other's numbers in whatever order they ran).
+//! weights for the same seed and `threads` (libtorch's generator is one for the process: threads
+//! drawing from it at once would take each other's numbers in whatever order they ran). Another
+//! `threads` changes libtorch's reductions, and with them the weights.
 
 use std::cell::RefCell;
 
