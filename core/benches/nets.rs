@@ -96,14 +96,19 @@ fn micro() {
         t.elapsed().as_secs_f64() * 1e3 / 3.0
     );
     let kvs = nn::VarStore::new(Device::Cpu);
-    let k = KeyNet::new(&kvs.root(), 80, 26, &cfg.keys);
+    let k = KeyNet::new(&kvs.root(), 80, 26, 0, &cfg.keys);
     let curve = Tensor::randn(
         [x.size()[0], x.size()[1] / 4, 26],
         (Kind::Float, Device::Cpu),
     );
+    // Six emotion weights (KeyNet of a single character does not read them).
+    let cond = Tensor::zeros(
+        [x.size()[0], x.size()[1] / 4, 6],
+        (Kind::Float, Device::Cpu),
+    );
     let t = Instant::now();
     for _ in 0..3 {
-        let y = k.forward(&x, &curve, &Dropout::On(&drops));
+        let y = k.forward(&x, &curve, &cond, &Dropout::On(&drops));
         y.sum(Kind::Float).backward();
     }
     println!(

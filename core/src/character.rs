@@ -1,6 +1,9 @@
 //! The character config (TOML): name, frame rate, emotion names and the face parts, each a list of
-//! channel patterns. A channel belongs to the first part whose patterns match it.
+//! channel patterns. A channel belongs to the first part whose patterns match it. A config with a
+//! `[cast]` table is a cast: characters that share controllers, trained into one model that takes
+//! the character as a condition beside the emotions (docs/character.md, "Casts").
 
+use std::collections::BTreeMap;
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
@@ -21,6 +24,26 @@ pub struct Character {
     pub emotions: Vec<String>,
     #[serde(default = "default_parts", rename = "part")]
     pub parts: Vec<Part>,
+    /// Present when this config is a cast: the characters it trains together.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cast: Option<Cast>,
+}
+
+/// Characters that share controllers, trained into one model.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Cast {
+    /// The members, as publishes name them (`publish.json`'s `character`).
+    pub members: Vec<String>,
+    /// Whether the networks are told which member speaks (one one-hot column per member beside
+    /// the emotion weights). `false` trains one shared model that does not know: the "diluted"
+    /// baseline the cast is measured against.
+    #[serde(default = "yes")]
+    pub condition: bool,
+}
+
+fn yes() -> bool {
+    true
 }
 
 /// A face part: the channels one set of networks animates.
@@ -40,6 +63,7 @@ pub struct Part {
 /// must not size the networks' condition vector).
 const MAX_EMOTIONS: usize = 256;
 const MAX_PARTS: usize = 256;
+const MAX_MEMBERS: usize = 256;
 
 fn default_fps() -> f64 {
     24.0
@@ -77,7 +101,45 @@ impl Character {
             fps,
             emotions: default_emotions(),
             parts: default_parts(),
+            cast: None,
         }
+    }
+
+    /// The members the networks are conditioned on, in the condition's order (empty: not a cast,
+    /// or a cast trained without the condition).
+    pub fn conditioned_members(&self) -> &[String] {
+        match &self.cast {
+            Some(cast) if cast.condition => &cast.members,
+            _ => &[],
+        }
+    }
+
+    /// Whether publishes of character `name` belong to this config: its own name, or one of the
+    /// cast's members.
+    pub fn accepts(&self, name: &str) -> bool {
+        match &self.cast {
+            Some(cast) => cast.members.iter().any(|m| m == name),
+            None => self.name == name,
+        }
+    }
+
+    /// The width of the networks' condition: one weight per emotion, then one column per
+    /// conditioned member.
+    pub fn condition_len(&self) -> usize {
+        self.emotions.len() + self.conditioned_members().len()
+    }
+
+    /// The condition of a take or a drop: one weight per emotion of the character, in its order
+    /// (labels the character does not know are ignored; no labels is all zeros, i.e. neutral),
+    /// then, for a conditioned cast, the one-hot of `member` (all zeros for a name the cast does
+    /// not have: the cast's average).
+    pub fn condition(&self, emotion: &BTreeMap<String, f64>, member: &str) -> Vec<f32> {
+        let members = self.conditioned_members();
+        self.emotions
+            .iter()
+            .map(|e| emotion.get(e).copied().unwrap_or(0.0) as f32)
+            .chain(members.iter().map(|m| f32::from(u8::from(m == member))))
+            .collect()
     }
 
     pub fn read(path: &Path) -> Result<Self> {
@@ -112,6 +174,9 @@ impl Character {
                 self.parts.len()
             ));
         }
+        if let Some(cast) = &self.cast {
+            validate_cast(cast)?;
+        }
         let mut seen = std::collections::HashSet::new();
         for part in &self.parts {
             if !seen.insert(part.name.as_str()) {
@@ -140,6 +205,25 @@ impl Character {
             .iter()
             .find(|p| p.patterns.iter().any(|pat| glob_match(pat, channel)))
     }
+}
+
+fn validate_cast(cast: &Cast) -> std::result::Result<(), String> {
+    if cast.members.is_empty() || cast.members.len() > MAX_MEMBERS {
+        return Err(format!(
+            "`cast.members` has {} names: give 1 to {MAX_MEMBERS}",
+            cast.members.len()
+        ));
+    }
+    let mut seen = std::collections::HashSet::new();
+    for m in &cast.members {
+        if m.trim().is_empty() {
+            return Err("`cast.members` has an empty name".into());
+        }
+        if !seen.insert(m.as_str()) {
+            return Err(format!("`cast.members` names {m:?} twice"));
+        }
+    }
+    Ok(())
 }
 
 /// Case-insensitive glob match of the whole text: `*` any run (also empty), `?` one character.
@@ -217,5 +301,41 @@ mod tests {
         let bad =
             Character::from_toml("name = \"x\"\nfps = -1\n", Path::new("x.toml")).unwrap_err();
         assert!(bad.to_string().contains("fps"));
+    }
+
+    #[test]
+    fn a_cast_conditions_on_its_members_after_the_emotions() {
+        let text = r#"
+            name = "duo"
+            emotions = ["happy", "sad"]
+            [cast]
+            members = ["ann", "bob"]
+        "#;
+        let c = Character::from_toml(text, Path::new("duo.toml")).unwrap();
+        assert!(c.accepts("ann") && c.accepts("bob") && !c.accepts("duo"));
+        assert_eq!(c.condition_len(), 4);
+        let sad: BTreeMap<String, f64> = [("sad".to_string(), 0.5)].into();
+        assert_eq!(c.condition(&sad, "bob"), [0.0, 0.5, 0.0, 1.0]);
+        // Not a member: the cast's average (no member column set).
+        assert_eq!(c.condition(&sad, "carl"), [0.0, 0.5, 0.0, 0.0]);
+        // Without the condition (the shared baseline), the emotions alone.
+        let mut shared = c.clone();
+        shared.cast.as_mut().unwrap().condition = false;
+        assert_eq!(shared.condition(&sad, "bob"), [0.0, 0.5]);
+        assert!(shared.conditioned_members().is_empty() && shared.accepts("ann"));
+        // A single character: its own name, emotions alone.
+        let one = Character::new("ann", 24.0);
+        assert!(one.accepts("ann") && !one.accepts("bob"));
+        assert_eq!(one.condition_len(), DEFAULT_EMOTIONS.len());
+        for (bad, says) in [
+            ("members = []", "1 to"),
+            ("members = [\"a\", \"a\"]", "twice"),
+            ("members = [\" \"]", "empty name"),
+            ("members = [\"a\"]\nconditon = true", "conditon"),
+        ] {
+            let text = format!("name = \"duo\"\n[cast]\n{bad}\n");
+            let e = Character::from_toml(&text, Path::new("duo.toml")).unwrap_err();
+            assert!(e.to_string().contains(says), "{bad}: {e}");
+        }
     }
 }

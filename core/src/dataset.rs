@@ -12,6 +12,9 @@ use crate::{Error, Result};
 #[derive(Debug, Clone)]
 pub struct Take {
     pub name: String,
+    /// The character the take is of (`publish.json`'s `character`; empty where unknown): a
+    /// cast's condition picks its member by it.
+    pub character: String,
     pub fps: f64,
     pub start_frame: i64,
     pub channels: Vec<String>,
@@ -60,6 +63,7 @@ impl Take {
         }
         Ok(Take {
             name,
+            character: String::new(),
             fps: anim.fps,
             start_frame: anim.start_frame,
             channels: anim.channels.iter().map(|c| c.name.clone()).collect(),

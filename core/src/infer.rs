@@ -65,6 +65,9 @@ pub struct InferOptions {
     pub constants: bool,
     /// Where the key frames come from (the bundle's choice per part unless asked otherwise).
     pub keying: Keying,
+    /// Who speaks: required by a cast's model trained with the character condition (one of its
+    /// members); otherwise, where given, it must be a character the model was trained for.
+    pub character: Option<String>,
 }
 
 /// Where key frames come from (`audio2rig infer --keying auto|keynet|reduction|every-frame`).
@@ -122,9 +125,53 @@ impl Model {
         )
     }
 
-    /// Dense outputs of every part for the given features and per-frame emotion condition.
+    /// The networks' condition at every frame `start_frame + i`: the emotion weights
+    /// ([`controls::emotion_conditions`]), then, for a conditioned cast, the one-hot of
+    /// `character`. A cast's model without a member to condition on, or a character the model
+    /// was not trained for, is an error that names the ones it was.
+    pub fn conditions(
+        &self,
+        emotion: Option<&crate::formats::settings::EmotionSpec>,
+        character: Option<&str>,
+        start_frame: i64,
+        frames: usize,
+    ) -> Result<Vec<Vec<f32>>> {
+        let c = &self.header.character;
+        let members = c.conditioned_members();
+        let trained_for = || match &c.cast {
+            Some(cast) => format!("the cast {:?} of {}", c.name, cast.members.join(", ")),
+            None => format!("character {:?}", c.name),
+        };
+        let member = match character {
+            Some(name) if !(c.accepts(name) || c.cast.is_none() && name == c.name) => {
+                return Err(Error::Invalid(format!(
+                    "the model is for {}, not for {name:?}",
+                    trained_for()
+                )));
+            }
+            None if !members.is_empty() => {
+                return Err(Error::Invalid(format!(
+                    "the model is for {}: name the character who speaks",
+                    trained_for()
+                )));
+            }
+            other => other,
+        };
+        let mut cond = controls::emotion_conditions(emotion, &c.emotions, start_frame, frames)?;
+        for row in &mut cond {
+            row.extend(
+                members
+                    .iter()
+                    .map(|m| f32::from(u8::from(Some(m.as_str()) == member))),
+            );
+        }
+        Ok(cond)
+    }
+
+    /// Dense outputs of every part for the given features and per-frame condition
+    /// ([`Self::conditions`]).
     pub fn dense(&self, features: &Tensor, frames: usize, cond: &[Vec<f32>]) -> Vec<PartDense> {
-        let cond = cond_tensor(cond, self.header.character.emotions.len(), self.device);
+        let cond = cond_tensor(cond, self.header.character.condition_len(), self.device);
         self.parts
             .iter()
             .zip(&self.header.parts)
@@ -159,9 +206,9 @@ impl Model {
             .map_err(Error::Invalid)?;
         let _guard = tch::no_grad_guard();
         let features = self.features(audio, frames)?;
-        let cond = controls::emotion_conditions(
+        let cond = self.conditions(
             opts.settings.emotion.as_ref(),
-            &self.header.character.emotions,
+            opts.character.as_deref(),
             opts.start_frame,
             frames,
         )?;
@@ -232,7 +279,7 @@ pub fn features_tensor(
         .to_device(device))
 }
 
-/// `[frames][emotions]` -> a `[frames, emotions]` tensor.
+/// `[frames][condition]` -> a `[frames, condition]` tensor.
 pub fn cond_tensor(cond: &[Vec<f32>], emotions: usize, device: Device) -> Tensor {
     let flat: Vec<f32> = cond.iter().flatten().copied().collect();
     Tensor::from_slice(&flat)
@@ -270,26 +317,25 @@ pub fn dense_from_outputs(
     let calibration = Calibration::new(header, cond.device());
     let audio_values = |c: &Tensor| calibration.apply(mean_values(outs, &nets.cvae, c));
     let values = fallback.apply(audio_values(cond), cond);
-    let neutral = f64::try_from(cond.abs().max()).is_ok_and(|m| m == 0.0);
+    let (neutral_cond, neutral) = emotion_neutral(cond, nets.keys.members);
     let curve = if neutral {
         values.shallow_clone()
     } else {
         // KeyNet reads the neutral curve, so that the emotion mix changes the poses and not
         // where keys go (an emotion key at frame 100 must leave the keys before it alone, and
-        // KeyNet's GRU looks both ways).
-        let zero = cond.zeros_like();
-        fallback.apply(audio_values(&zero), &zero)
+        // KeyNet's GRU looks both ways). A cast's member stays: it is who speaks, not a mood.
+        fallback.apply(audio_values(&neutral_cond), &neutral_cond)
     };
     let denorm = |cols: Vec<Vec<f64>>, shift: bool| {
         value_units(cols, shift.then_some(header.mean.as_slice()), &header.std)
     };
     let (key_prob, in_slope, out_slope) = if header.has_key_net {
         let k = data::chunked_inputs(
-            &[(features, rate), (&curve, 1)],
+            &[(features, rate), (&curve, 1), (cond, 1)],
             frames,
             INFER_CHUNK,
             INFER_OVERLAP,
-            &|x| nets.keys.forward(&x[0], &x[1], &Dropout::Off),
+            &|x| nets.keys.forward(&x[0], &x[1], &x[2], &Dropout::Off),
         );
         (
             key_probabilities(&k),
@@ -403,6 +449,23 @@ impl FallbackMask {
         };
         &values * (-mask + 1.0) + pose * mask
     }
+}
+
+/// `cond [frames, emotions + members]` with its emotion weights zeroed (the last `members`
+/// columns, a cast's member one-hot, kept), and whether that is `cond` itself.
+fn emotion_neutral(cond: &Tensor, members: i64) -> (Tensor, bool) {
+    let width = cond.size()[1];
+    let emotions = cond.narrow(1, 0, width - members);
+    if f64::try_from(emotions.abs().max()).is_ok_and(|m| m == 0.0) {
+        return (cond.shallow_clone(), true);
+    }
+    let zero = emotions.zeros_like();
+    let neutral = if members > 0 {
+        Tensor::cat(&[zero, cond.narrow(1, width - members, members)], 1)
+    } else {
+        zero
+    };
+    (neutral, false)
 }
 
 /// KeyNet's whole-take output `[frames, channels, 3]` -> `[channel][frame]` key probability.

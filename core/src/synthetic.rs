@@ -105,14 +105,56 @@ impl Syllable {
     }
 }
 
+/// How one synthetic character animates the same speech: a SYNTHETIC cast's members differ in
+/// these, as a show's characters differ in their animators' habits.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Style {
+    /// Multiplies the jaw's opening.
+    pub jaw: f64,
+    /// Keys only on every `on`th frame from the shot's start (1: on 1s, 2: on 2s).
+    pub on: u32,
+    /// The lip corner habit: how much the mouth widens with the jaw, beside its own law.
+    pub corner: f64,
+}
+
+impl Default for Style {
+    /// The demo's character: the jaw as it is, on 1s, no corner habit.
+    fn default() -> Self {
+        Style {
+            jaw: 1.0,
+            on: 1,
+            corner: 0.0,
+        }
+    }
+}
+
 /// Makes a shot of `seconds` of synthetic "speech" with its animation at `fps`. `sadness` in 0..1
 /// lowers the brows and shrinks the mouth, so that emotion conditioning has something to learn.
 pub fn shot(seed: u64, seconds: f64, fps: f64, start_frame: i64, sadness: f64) -> Shot {
+    styled_shot(seed, seconds, fps, start_frame, sadness, &Style::default())
+}
+
+/// [`shot`], animated in `style` (the same seed gives the same audio whatever the style).
+pub fn styled_shot(
+    seed: u64,
+    seconds: f64,
+    fps: f64,
+    start_frame: i64,
+    sadness: f64,
+    style: &Style,
+) -> Shot {
     let mut rng = Rng(seed);
     let syllables = syllables(&mut rng, seconds);
     let audio = audio(&syllables, seconds, &mut rng);
     let n_frames = (seconds * fps).floor() as usize;
-    let raw = controls(&syllables, n_frames, fps, seed, sadness);
+    let mut raw = controls(&syllables, n_frames, fps, seed, sadness);
+    let jaw = std::mem::take(&mut raw[0]);
+    raw[1] = raw[1]
+        .iter()
+        .zip(&jaw)
+        .map(|(w, j)| w + style.corner * j)
+        .collect();
+    raw[0] = jaw.iter().map(|j| style.jaw * j).collect();
     let channels = CHANNELS
         .iter()
         .zip(raw)
@@ -125,6 +167,7 @@ pub fn shot(seed: u64, seconds: f64, fps: f64, start_frame: i64, sadness: f64) -
                 tolerance: 0.01,
             }
             .reduce(&smoothed, start_frame as f64);
+            let keys = on_frames(keys, &smoothed, start_frame, style.on);
             let samples = curve::sample(&keys, start_frame as f64, n_frames);
             (name.to_string(), keys, samples)
         })
@@ -140,6 +183,30 @@ pub fn shot(seed: u64, seconds: f64, fps: f64, start_frame: i64, sadness: f64) -
         emotion,
         channels,
     }
+}
+
+/// Keys moved onto every `on`th frame from `start_frame` (their values read from `dense` there,
+/// slopes kept); two landing on one frame keep the first. On 1s: as they are.
+fn on_frames(keys: Vec<Key>, dense: &[f64], start_frame: i64, on: u32) -> Vec<Key> {
+    if on <= 1 {
+        return keys;
+    }
+    let on = i64::from(on);
+    let last = dense.len().saturating_sub(1) as i64;
+    let mut out: Vec<Key> = Vec::with_capacity(keys.len());
+    for mut k in keys {
+        let at = ((k.frame as i64 - start_frame + on / 2) / on * on).min(last / on * on);
+        if out
+            .last()
+            .is_some_and(|p| p.frame as i64 == start_frame + at)
+        {
+            continue;
+        }
+        k.frame = (start_frame + at) as f64;
+        k.value = dense[at as usize];
+        out.push(k);
+    }
+    out
 }
 
 /// The syllables of `seconds` of "speech", with short pauses and now and then a longer one.
@@ -282,6 +349,31 @@ mod tests {
         // Two shots with different audio share the lid's law but not its phase.
         let b = shot(8, 8.0, 24.0, 0, 0.0);
         assert_ne!(a.channels[4].2, b.channels[4].2);
+    }
+
+    #[test]
+    fn styles_change_the_jaw_the_corner_and_the_keying_not_the_audio() {
+        let plain = shot(9, 6.0, 24.0, 1001, 0.0);
+        let style = Style {
+            jaw: 1.5,
+            on: 2,
+            corner: 0.3,
+        };
+        let styled = styled_shot(9, 6.0, 24.0, 1001, 0.0, &style);
+        assert_eq!(plain.audio, styled.audio);
+        let peak = |s: &Shot, c: usize| s.channels[c].2.iter().cloned().fold(0.0, f64::max);
+        assert!(peak(&styled, 0) > 1.3 * peak(&plain, 0));
+        assert!(peak(&styled, 1) > peak(&plain, 1) + 0.05);
+        // On 2s: every key sits an even number of frames from the start (not so on 1s).
+        for (_, keys, _) in &styled.channels {
+            assert!(keys.iter().all(|k| (k.frame as i64 - 1001) % 2 == 0));
+        }
+        assert!(
+            plain.channels[0]
+                .1
+                .iter()
+                .any(|k| (k.frame as i64 - 1001) % 2 == 1)
+        );
     }
 
     #[test]

@@ -27,7 +27,9 @@ impl AudioOut {
                 if f64::try_from(c.abs().max()).is_ok_and(|m| m == 0.0) {
                     r.shallow_clone()
                 } else {
-                    // The difference first: exactly 0 on the frames the mix leaves neutral.
+                    // The difference first: exactly 0 on the frames the mix leaves neutral. In a
+                    // conditioned cast the member's one-hot is never zero: the decoder's
+                    // difference carries the member's style onto the shared head.
                     let delta =
                         cvae.decode(&self.latent, c) - cvae.decode(&self.latent, &c.zeros_like());
                     r + delta

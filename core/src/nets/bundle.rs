@@ -153,12 +153,13 @@ pub struct PartHeader {
 }
 
 /// The decoder's mean pose over the training frames, per channel in value units: with no
-/// emotion, and with each emotion of the character alone. A mix blends them linearly by its
-/// weights.
+/// emotion, and with each emotion of the character alone (in a conditioned cast, then with
+/// each member alone). A condition blends them linearly by its weights.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EmotionPoses {
     pub neutral: Vec<f64>,
-    /// `[emotion][channel]`, in the character's emotion order.
+    /// `[condition column][channel]`: the character's emotions in order, then a conditioned
+    /// cast's members.
     pub emotions: Vec<Vec<f64>>,
 }
 
@@ -186,6 +187,10 @@ pub struct PartMetrics {
     pub rebuild_skill_keynet: Option<f64>,
     pub rebuild_skill_decoded: Option<f64>,
     pub emotion: Option<EmotionProbe>,
+    /// A cast's key-file scores per member, over that member's held-out takes (a member no
+    /// AudioNet held a take of has none): the gate compares each member on its own.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub members: BTreeMap<String, Scores>,
 }
 
 /// How well the decoder's poses carry the emotion condition: a softmax classifier trained on the
@@ -252,16 +257,19 @@ pub struct PartNets {
 }
 
 impl PartNets {
-    /// Fresh (randomly initialised) networks for a part with `channels` channels.
+    /// Fresh (randomly initialised) networks for a part of `character` with `channels`
+    /// channels (the character sizes the condition).
     pub fn new(
         config: &TrainConfig,
         channels: usize,
-        cond: usize,
+        character: &Character,
         bands: usize,
         device: Device,
     ) -> Self {
+        let cond = character.condition_len() as i64;
+        let members = character.conditioned_members().len() as i64;
         let cvae_vs = nn::VarStore::new(device);
-        let cvae = Cvae::new(&cvae_vs.root(), channels as i64, cond as i64, &config.cvae);
+        let cvae = Cvae::new(&cvae_vs.root(), channels as i64, cond, &config.cvae);
         let audio_vs = nn::VarStore::new(device);
         let audio = AudioEnsemble::new(
             &audio_vs.root(),
@@ -271,7 +279,13 @@ impl PartNets {
             &config.audio,
         );
         let keys_vs = nn::VarStore::new(device);
-        let keys = KeyNet::new(&keys_vs.root(), bands as i64, channels as i64, &config.keys);
+        let keys = KeyNet::new(
+            &keys_vs.root(),
+            bands as i64,
+            channels as i64,
+            members,
+            &config.keys,
+        );
         PartNets {
             cvae_vs,
             cvae,
@@ -430,7 +444,7 @@ impl Bundle {
         let mut nets = PartNets::new(
             &self.header.config,
             part.channels.len(),
-            self.header.character.emotions.len(),
+            &self.header.character,
             self.header.features.bands,
             device,
         );
@@ -522,7 +536,7 @@ fn check_header(h: &BundleHeader) -> std::result::Result<(), String> {
             ));
         }
         if let Some(poses) = &p.poses {
-            let emotions = h.character.emotions.len();
+            let emotions = h.character.condition_len();
             if poses.neutral.len() != n
                 || poses.emotions.len() != emotions
                 || poses.emotions.iter().any(|e| e.len() != n)

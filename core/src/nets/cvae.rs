@@ -52,14 +52,24 @@ impl Cvae {
         h.apply(&self.dec2).elu().apply(&self.out)
     }
 
-    /// The training loss: mean squared reconstruction error per channel plus `kl_weight` times
+    /// The training loss: mean squared reconstruction error per channel (over the entries
+    /// `present` marks, where given: a cast's member may lack channels) plus `kl_weight` times
     /// the KL divergence to N(0, I) summed over latent dimensions (both averaged over frames).
     /// Returns (loss, reconstruction MSE, KL).
-    pub fn loss(&self, x: &Tensor, c: &Tensor, kl_weight: f64) -> (Tensor, Tensor, Tensor) {
+    pub fn loss(
+        &self,
+        x: &Tensor,
+        c: &Tensor,
+        present: Option<&Tensor>,
+        kl_weight: f64,
+    ) -> (Tensor, Tensor, Tensor) {
         let (mu, logvar) = self.encode(x, c);
         let eps = mu.randn_like();
         let z = &mu + (&logvar * 0.5).exp() * eps;
-        let recon = self.decode(&z, c).mse_loss(x, tch::Reduction::Mean);
+        let recon = match present {
+            None => self.decode(&z, c).mse_loss(x, tch::Reduction::Mean),
+            Some(m) => crate::nets::train::masked_mean(&(self.decode(&z, c) - x).square(), Some(m)),
+        };
         let kl = ((mu.square() + logvar.exp() - &logvar - 1.0) * 0.5)
             .sum_dim_intlist(-1, false, Kind::Float)
             .mean(Kind::Float);

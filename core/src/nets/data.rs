@@ -2,11 +2,8 @@
 //! condition, the audio features and the KeyNet targets; chunk sampling; chunked inference over a
 //! whole take.
 
-use std::collections::BTreeMap;
-
 use tch::{Device, Kind, Tensor};
 
-use crate::character::Character;
 use crate::dataset::Take;
 
 /// Inference runs over windows of `INFER_CHUNK + 2 * INFER_OVERLAP` frames, keeping the centre
@@ -39,16 +36,6 @@ impl Rng {
     }
 }
 
-/// The emotion condition of a take: one weight per emotion of the character, in its order
-/// (labels the character does not know are ignored; no labels is all zeros, i.e. neutral).
-pub fn condition(character: &Character, emotion: &BTreeMap<String, f64>) -> Vec<f32> {
-    character
-        .emotions
-        .iter()
-        .map(|e| emotion.get(e).copied().unwrap_or(0.0) as f32)
-        .collect()
-}
-
 /// One take of one part, ready for the networks.
 pub struct TakeTensors {
     pub name: String,
@@ -73,6 +60,11 @@ pub struct TakeTensors {
     pub slopes: Tensor,
     /// The C-VAE latent mean per frame `[frames, latent]`, once the C-VAE is trained.
     pub latent: Option<Tensor>,
+    /// Per channel, whether the take has it (a cast's member may lack some of the cast's).
+    pub has: Vec<bool>,
+    /// `[frames, channels]` 1 where the take has the channel, 0 where not: the losses leave out
+    /// what is not there. `None` when the take has every channel.
+    pub present: Option<Tensor>,
 }
 
 impl TakeTensors {
@@ -92,6 +84,8 @@ impl TakeTensors {
             key_mask: self.key_mask.shallow_clone(),
             slopes: self.slopes.shallow_clone(),
             latent: opt(&self.latent),
+            has: self.has.clone(),
+            present: opt(&self.present),
         }
     }
 }
@@ -108,8 +102,8 @@ pub struct PartTargets<'a> {
     pub key_sigma: f64,
 }
 
-/// Builds the part's tensors for a take, with its emotion condition `cond`. A channel the take
-/// lacks reads as its training mean (normalised 0) with no keys.
+/// Builds the part's tensors for a take, with its condition `cond`. A channel the take lacks
+/// reads as its training mean (normalised 0) with no keys, and is marked absent (`present`).
 pub fn take_tensors(
     take: &Take,
     features: Option<&Tensor>,
@@ -184,7 +178,19 @@ pub fn take_tensors(
             }
         }
     }
+    let has: Vec<bool> = channels
+        .iter()
+        .map(|name| take.channel_index(name).is_some())
+        .collect();
     let nc = [n as i64, c as i64];
+    let present = has.contains(&false).then(|| {
+        let row: Vec<f32> = has.iter().map(|&h| f32::from(u8::from(h))).collect();
+        Tensor::from_slice(&row)
+            .view([1, c as i64])
+            .expand(nc, false)
+            .contiguous()
+            .to_device(device)
+    });
     let cond_rows: Vec<f32> = (0..n).flat_map(|_| cond.iter().copied()).collect();
     TakeTensors {
         name: take.name.clone(),
@@ -203,6 +209,8 @@ pub fn take_tensors(
             .view([n as i64, c as i64, 2])
             .to_device(device),
         latent: None,
+        has,
+        present,
     }
 }
 
@@ -216,6 +224,8 @@ pub struct Batch {
     pub key_mask: Tensor,
     pub slopes: Tensor,
     pub latent: Option<Tensor>,
+    /// 1 where the chunk's take has the channel; `None` when every sampled take has all.
+    pub present: Option<Tensor>,
 }
 
 /// `batch` random chunks of `len` frames (takes weighted by their length; every take must have
@@ -271,6 +281,18 @@ pub fn sample_batch(
             .iter()
             .all(|(t, _)| t.latent.is_some())
             .then(|| stack(&|t| t.latent.as_ref().expect("checked"), 1)),
+        present: parts.iter().any(|(t, _)| t.present.is_some()).then(|| {
+            Tensor::stack(
+                &parts
+                    .iter()
+                    .map(|(t, s)| match &t.present {
+                        Some(p) => p.narrow(0, *s, l),
+                        None => t.values.narrow(0, *s, l).ones_like(),
+                    })
+                    .collect::<Vec<_>>(),
+                0,
+            )
+        }),
     }
 }
 

@@ -7,8 +7,9 @@ use super::config::KeyNetConfig;
 use super::dropout::Dropout;
 use super::encoder::Encoder;
 
-/// KeyNet: audio (and, with `curve_input`, the part's curve) -> per frame and channel a key
-/// logit, an in slope and an out slope (slopes in normalised value units per frame).
+/// KeyNet: audio (and, with `curve_input`, the part's curve; in a conditioned cast, the member's
+/// one-hot) -> per frame and channel a key logit, an in slope and an out slope (slopes in
+/// normalised value units per frame).
 #[derive(Debug)]
 pub struct KeyNet {
     pub encoder: Encoder,
@@ -16,11 +17,14 @@ pub struct KeyNet {
     hidden: nn::Linear,
     out: nn::Linear,
     channels: i64,
+    /// The width of the member one-hot it reads (0 outside a conditioned cast).
+    pub members: i64,
     dropout: f64,
 }
 
 impl KeyNet {
-    pub fn new(p: &nn::Path, bands: i64, channels: i64, cfg: &KeyNetConfig) -> Self {
+    /// `members`: the width of the member one-hot (0 outside a conditioned cast).
+    pub fn new(p: &nn::Path, bands: i64, channels: i64, members: i64, cfg: &KeyNetConfig) -> Self {
         let curve = cfg.curve_input.then(|| {
             nn::conv1d(
                 p / "curve",
@@ -33,7 +37,7 @@ impl KeyNet {
                 },
             )
         });
-        let extra = if cfg.curve_input { cfg.curve_hidden } else { 0 };
+        let extra = if cfg.curve_input { cfg.curve_hidden } else { 0 } + members;
         let encoder = Encoder::new(&(p / "encoder"), bands, extra, &cfg.encoder);
         let hidden = nn::linear(
             p / "hidden",
@@ -48,21 +52,36 @@ impl KeyNet {
             hidden,
             out,
             channels,
+            members,
             dropout: cfg.encoder.dropout,
         }
     }
 
-    /// Audio `[batch, frames * rate, bands]` and the part's normalised curve `[batch, frames,
-    /// channels]` (read only with `curve_input`) -> `[batch, frames, channels, 3]`: logit, in
-    /// slope, out slope.
-    pub fn forward(&self, x: &Tensor, curve: &Tensor, drop: &Dropout) -> Tensor {
-        let extra = self.curve.as_ref().map(|conv| {
-            curve_features(curve)
-                .transpose(1, 2)
-                .apply(conv)
-                .relu()
-                .transpose(1, 2)
-        });
+    /// Audio `[batch, frames * rate, bands]`, the part's normalised curve `[batch, frames,
+    /// channels]` (read only with `curve_input`) and the condition `[batch, frames, ..]` whose
+    /// last `members` columns are the member's one-hot (read only in a conditioned cast) ->
+    /// `[batch, frames, channels, 3]`: logit, in slope, out slope.
+    pub fn forward(&self, x: &Tensor, curve: &Tensor, cond: &Tensor, drop: &Dropout) -> Tensor {
+        let mut extra: Vec<Tensor> = self
+            .curve
+            .iter()
+            .map(|conv| {
+                curve_features(curve)
+                    .transpose(1, 2)
+                    .apply(conv)
+                    .relu()
+                    .transpose(1, 2)
+            })
+            .collect();
+        if self.members > 0 {
+            let width = *cond.size().last().unwrap_or(&0);
+            extra.push(cond.narrow(-1, width - self.members, self.members));
+        }
+        let extra = match extra.len() {
+            0 => None,
+            1 => extra.pop(),
+            _ => Some(Tensor::cat(&extra, -1)),
+        };
         let h = self.encoder.forward(x, extra.as_ref(), drop);
         let y = drop
             .apply(&h.apply(&self.hidden).relu(), self.dropout)
@@ -116,11 +135,13 @@ mod tests {
             let mut cfg = TrainConfig::tiny().keys;
             cfg.curve_input = curve_input;
             let vs = nn::VarStore::new(Device::Cpu);
-            let net = KeyNet::new(&vs.root(), 80, 5, &cfg);
+            let net = KeyNet::new(&vs.root(), 80, 5, 0, &cfg);
+            let cond = Tensor::zeros([1, 32, 2], (Kind::Float, Device::Cpu));
             let diff = f64::try_from(
-                (net.forward(&x, &a, &Dropout::Off) - net.forward(&x, &b, &Dropout::Off))
-                    .abs()
-                    .max(),
+                (net.forward(&x, &a, &cond, &Dropout::Off)
+                    - net.forward(&x, &b, &cond, &Dropout::Off))
+                .abs()
+                .max(),
             )
             .unwrap();
             assert_eq!(
@@ -129,5 +150,26 @@ mod tests {
                 "curve_input {curve_input}: {diff}"
             );
         }
+    }
+
+    #[test]
+    fn a_cast_keynet_reads_the_member_and_only_the_member_columns() {
+        tch::manual_seed(4);
+        let x = Tensor::randn([1, 32 * 4, 80], (Kind::Float, Device::Cpu));
+        let curve = Tensor::randn([1, 32, 5], (Kind::Float, Device::Cpu));
+        let cfg = TrainConfig::tiny().keys;
+        let vs = nn::VarStore::new(Device::Cpu);
+        let net = KeyNet::new(&vs.root(), 80, 5, 2, &cfg);
+        // Condition: 3 emotion weights, then the one-hot of 2 members.
+        let cond = |row: [f32; 5]| {
+            Tensor::from_slice(&row)
+                .view([1, 1, 5])
+                .expand([1, 32, 5], false)
+        };
+        let y = |row| net.forward(&x, &curve, &cond(row), &Dropout::Off);
+        let gap = |a: Tensor, b: Tensor| f64::try_from((a - b).abs().max()).unwrap();
+        let first = y([0.0, 0.0, 0.0, 1.0, 0.0]);
+        assert!(gap(first.shallow_clone(), y([0.0, 0.0, 0.0, 0.0, 1.0])) > 1e-6);
+        assert_eq!(gap(first, y([1.0, 0.5, 0.0, 1.0, 0.0])), 0.0);
     }
 }

@@ -3,7 +3,7 @@
 use crate::Result;
 use crate::audio::Audio;
 use crate::dataset::Take;
-use crate::synthetic::{self, SAMPLE_RATE};
+use crate::synthetic::{self, SAMPLE_RATE, Style};
 
 /// A synthetic shot as a take (animator keys and samples; `sadness` in 0..1 labels it `sad`).
 pub fn synthetic_take(
@@ -13,7 +13,26 @@ pub fn synthetic_take(
     start_frame: i64,
     sadness: f64,
 ) -> Result<Take> {
-    let shot = synthetic::shot(seed, seconds, fps, start_frame, sadness);
+    styled_take(
+        seed,
+        seconds,
+        (fps, start_frame),
+        sadness,
+        ("", &Style::default()),
+    )
+}
+
+/// A synthetic shot of character `who.0`, animated in its style `who.1`, as a take named
+/// `synthetic/<character>/sh<seed>` (at `at.0` fps from frame `at.1`).
+pub fn styled_take(
+    seed: u64,
+    seconds: f64,
+    at: (f64, i64),
+    sadness: f64,
+    who: (&str, &Style),
+) -> Result<Take> {
+    let (fps, start_frame) = at;
+    let shot = synthetic::styled_shot(seed, seconds, fps, start_frame, sadness, who.1);
     let anim = shot.anim();
     let audio = Audio {
         samples: shot.audio,
@@ -21,11 +40,11 @@ pub fn synthetic_take(
         source_rate: SAMPLE_RATE,
         source_channels: 1,
     };
-    Take::new(
-        format!("synthetic/sh{seed:03}"),
-        &anim,
-        Some(&audio),
-        start_frame as f64,
-        shot.emotion,
-    )
+    let name = match who.0 {
+        "" => format!("synthetic/sh{seed:03}"),
+        character => format!("synthetic/{character}/sh{seed:03}"),
+    };
+    let mut take = Take::new(name, &anim, Some(&audio), start_frame as f64, shot.emotion)?;
+    take.character = who.0.to_string();
+    Ok(take)
 }

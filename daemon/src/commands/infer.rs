@@ -44,6 +44,9 @@ pub struct InferArgs {
     /// of its anim.json (what the .anim export writes in its header and curves).
     #[arg(long, value_name = "PUBLISH_DIR")]
     pub reference: Option<PathBuf>,
+    /// Who speaks, for a cast's model (one of its members; docs/character.md, "Casts").
+    #[arg(long)]
+    pub character: Option<String>,
     /// Frames to animate (default: the audio's length at the model's frame rate).
     #[arg(long)]
     pub frames: Option<usize>,
@@ -122,6 +125,7 @@ pub fn run(args: InferArgs, device: tch::Device) -> anyhow::Result<()> {
             settings: settings.clone(),
             constants: args.constants,
             keying,
+            character: args.character.clone(),
         },
     )?;
     if let Some(path) = &args.dump_dense {
@@ -131,9 +135,9 @@ pub fn run(args: InferArgs, device: tch::Device) -> anyhow::Result<()> {
             .unwrap_or_else(|| model.frames_for(audio.samples.len()));
         let _guard = tch::no_grad_guard();
         let features = model.features(&audio.samples, n)?;
-        let cond = audio2rig_core::controls::emotion_conditions(
+        let cond = model.conditions(
             settings.emotion.as_ref(),
-            &model.header.character.emotions,
+            args.character.as_deref(),
             start_frame,
             n,
         )?;

@@ -156,8 +156,9 @@ pub struct Loaded {
     pub publish_sha256: Vec<String>,
 }
 
-/// Loads the publishes (one character's) and the character config (default: the publishes'
-/// character with the default emotions and parts), at the takes' frame rate.
+/// Loads the publishes (one character's, or a cast's members') and the character config
+/// (default: the publishes' character with the default emotions and parts), at the takes' frame
+/// rate.
 pub fn load_publishes(publishes: &[PathBuf], character: Option<&Path>) -> Result<Loaded> {
     let mut loaded: Vec<(Take, String, String)> = Vec::new();
     for path in publishes {
@@ -175,23 +176,37 @@ pub fn load_publishes(publishes: &[PathBuf], character: Option<&Path>) -> Result
     }
     let names: std::collections::BTreeSet<&str> =
         loaded.iter().map(|(_, _, c)| c.as_str()).collect();
-    if names.len() > 1 {
-        return Err(Error::Invalid(format!(
-            "the publishes are for several characters ({}): train one character at a time",
-            names.into_iter().collect::<Vec<_>>().join(", ")
-        )));
-    }
-    let name = names.into_iter().next().unwrap_or("character").to_string();
     let fps = loaded.first().map_or(24.0, |(t, _, _)| t.fps);
     let mut character = match character {
         Some(path) => Character::read(path)?,
-        None => Character::new(name.clone(), fps),
+        None if names.len() > 1 => {
+            return Err(Error::Invalid(format!(
+                "the publishes are for several characters ({}): train one character at a time, \
+                 or give a cast's config (--character) that names them (docs/character.md, \
+                 \"Casts\")",
+                names.into_iter().collect::<Vec<_>>().join(", ")
+            )));
+        }
+        None => Character::new(names.first().copied().unwrap_or("character"), fps),
     };
-    if character.name != name {
-        return Err(Error::Invalid(format!(
-            "the publishes are for character {name:?} but the character config names {:?}",
-            character.name
-        )));
+    if let Some(other) = names.iter().find(|n| !character.accepts(n)) {
+        return Err(Error::Invalid(match &character.cast {
+            Some(cast) => format!(
+                "the publishes of character {other:?} are not of the cast {:?} ({})",
+                character.name,
+                cast.members.join(", ")
+            ),
+            None if names.len() > 1 => format!(
+                "the publishes are for several characters ({}) but the config is for {:?} \
+                 alone: give a cast's config to train them together",
+                names.iter().copied().collect::<Vec<_>>().join(", "),
+                character.name
+            ),
+            None => format!(
+                "the publishes are for character {other:?} but the character config names {:?}",
+                character.name
+            ),
+        }));
     }
     character.fps = fps;
     let (takes, publish_sha256) = loaded.into_iter().map(|(t, s, _)| (t, s)).unzip();

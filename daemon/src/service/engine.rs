@@ -346,6 +346,7 @@ pub fn infer(model: &Model, req: &InferRequest<'_>) -> Result<KeyFile> {
         settings: req.settings.clone(),
         constants: false,
         keying: Default::default(),
+        character: Some(req.character.name.clone()),
     };
     // A panic in another inference leaves the networks as they were: the poison is ignored.
     let nets = model.nets.lock().unwrap_or_else(|e| e.into_inner());

@@ -85,13 +85,15 @@ pub fn load(found: &Found) -> Result<Take> {
         "{}/{}/{}/v{:03}",
         p.seq, p.shot, p.character, p.publish_version
     );
-    Take::new(
+    let mut take = Take::new(
         name,
         &anim,
         audio.as_ref(),
         p.audio_start_frame,
         p.emotion.clone(),
-    )
+    )?;
+    take.character = p.character.clone();
+    Ok(take)
 }
 
 /// Finds and loads every publish under each path, in a stable order.

@@ -11,6 +11,15 @@ pub(super) fn normalised_skill(pred: &Tensor, truth: &Tensor, std: &[f64]) -> f6
     1.0 - sse / sst.max(1e-12)
 }
 
+/// The mean of `err` over the entries `present` marks (1 where the take has the channel), or
+/// over all of them.
+pub(crate) fn masked_mean(err: &Tensor, present: Option<&Tensor>) -> Tensor {
+    match present {
+        None => err.mean(Kind::Float),
+        Some(m) => (err * m).sum(Kind::Float) / m.sum(Kind::Float).clamp_min(1.0),
+    }
+}
+
 /// `1 - Pearson correlation` per channel over all frames of the batch, averaged over channels
 /// (channels that stay flat in the batch count as uncorrelated but carry no gradient).
 pub(super) fn correlation_loss(pred: &Tensor, truth: &Tensor) -> Tensor {
@@ -40,4 +49,20 @@ pub(crate) fn channel_weights(std: &[f64], power: f64, device: Device) -> Tensor
             .collect::<Vec<_>>(),
     )
     .to_device(device)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_masked_mean_leaves_out_what_is_not_there() {
+        let err = Tensor::from_slice(&[1f32, 100.0, 3.0, 100.0]).view([2, 2]);
+        let present = Tensor::from_slice(&[1f32, 0.0, 1.0, 0.0]).view([2, 2]);
+        let mean = |p| f64::try_from(masked_mean(&err, p)).unwrap();
+        assert_eq!(mean(Some(&present)), 2.0);
+        assert_eq!(mean(None), 51.0);
+        // Nothing present: 0, not a division by zero.
+        assert_eq!(mean(Some(&present.zeros_like())), 0.0);
+    }
 }

@@ -10,7 +10,7 @@ use tch::{Device, Kind, Tensor, nn};
 
 use super::augment::{augment, band_gain, degrade_curve};
 use super::fit::{FitPlan, fit};
-use super::losses::{channel_weights, correlation_loss};
+use super::losses::{channel_weights, correlation_loss, masked_mean};
 use super::{Net, PartContext, Progress, concurrent, hash_name};
 use crate::Result;
 use crate::nets::audio_net::AudioNet;
@@ -115,7 +115,14 @@ impl MemberNets {
 fn own_keynet(ctx: &PartContext, nets: &PartNets) -> Result<(nn::VarStore, KeyNet)> {
     let mut vs = nn::VarStore::new(ctx.device);
     let channels = nets.cvae.channels;
-    let keys = KeyNet::new(&vs.root(), ctx.bands as i64, channels, &ctx.config.keys);
+    let members = ctx.character.conditioned_members().len() as i64;
+    let keys = KeyNet::new(
+        &vs.root(),
+        ctx.bands as i64,
+        channels,
+        members,
+        &ctx.config.keys,
+    );
     vs.copy(&nets.keys_vs)?;
     Ok((vs, keys))
 }
@@ -226,17 +233,25 @@ impl<'a> MemberData<'a> {
             }
             if ac.value_weight > 0.0 || ac.velocity_weight > 0.0 {
                 let dec = out.values(cvae, &b.cond);
+                let present = b.present.as_ref();
                 let err = (&dec - &b.values).square() * &self.weights;
-                loss = loss + err.mean(Kind::Float) * ac.value_weight;
+                loss = loss + masked_mean(&err, present) * ac.value_weight;
                 if ac.corr_weight > 0.0 {
-                    loss = loss + correlation_loss(&dec, &b.values) * ac.corr_weight;
+                    // Where a channel is absent both are zeroed: no target that is not there
+                    // (those frames still join the channel's batch correlation as (0, 0)).
+                    let (d, v) = match present {
+                        Some(m) => (&dec * m, &b.values * m),
+                        None => (dec.shallow_clone(), b.values.shallow_clone()),
+                    };
+                    loss = loss + correlation_loss(&d, &v) * ac.corr_weight;
                 }
                 if ac.velocity_weight > 0.0 && len > 1 {
                     let l = len as i64;
                     let dv = dec.narrow(1, 1, l - 1) - dec.narrow(1, 0, l - 1);
                     let tv = b.values.narrow(1, 1, l - 1) - b.values.narrow(1, 0, l - 1);
+                    let pv = present.map(|m| m.narrow(1, 1, l - 1));
                     loss = loss
-                        + ((dv - tv).square() * &self.weights).mean(Kind::Float)
+                        + masked_mean(&((dv - tv).square() * &self.weights), pv.as_ref())
                             * ac.velocity_weight;
                 }
             }
@@ -275,15 +290,27 @@ impl<'a> MemberData<'a> {
             let b = data::sample_batch(&takes, rng, kc.batch, len, self.rate);
             let x = augment(&b.features, &kc.augment, &self.gain_band, rng);
             let curve = degrade_curve(&b.values, &kc.curve_augment, rng);
-            let y = keynet.forward(&x, &curve, &Dropout::On(&drops));
+            let y = keynet.forward(&x, &curve, &b.cond, &Dropout::On(&drops));
             let logit = y.select(-1, 0);
+            let present = b.present.as_ref();
             let key = match kc.loss {
-                KeyLoss::Bce => logit.binary_cross_entropy_with_logits(
-                    &b.key_soft,
-                    None::<&Tensor>,
-                    Some(&pos_weight),
-                    tch::Reduction::Mean,
-                ),
+                KeyLoss::Bce => match present {
+                    None => logit.binary_cross_entropy_with_logits(
+                        &b.key_soft,
+                        None::<&Tensor>,
+                        Some(&pos_weight),
+                        tch::Reduction::Mean,
+                    ),
+                    Some(m) => masked_mean(
+                        &logit.binary_cross_entropy_with_logits(
+                            &b.key_soft,
+                            None::<&Tensor>,
+                            Some(&pos_weight),
+                            tch::Reduction::None,
+                        ),
+                        Some(m),
+                    ),
+                },
                 KeyLoss::Focal => {
                     // CenterNet: -(1-p)^2 log p at keys, -(1-y)^4 p^2 log(1-p) elsewhere,
                     // normalised by the number of keys.
@@ -293,18 +320,26 @@ impl<'a> MemberData<'a> {
                         * p.square()
                         * (-&logit).log_sigmoid()
                         * (-&b.key_mask + 1.0);
-                    -(pos + neg).sum(Kind::Float) / (b.key_mask.sum(Kind::Float) + 1.0)
+                    let terms = match present {
+                        Some(m) => (pos + neg) * m,
+                        None => pos + neg,
+                    };
+                    -terms.sum(Kind::Float) / (b.key_mask.sum(Kind::Float) + 1.0)
                 }
             };
             // Every frame counts (KeyNet's slopes are read wherever a key lands), key frames
             // four times as much.
-            let weight = &b.key_mask * 3.0 + 1.0;
+            let weight = match present {
+                Some(m) => (&b.key_mask * 3.0 + 1.0) * m,
+                None => &b.key_mask * 3.0 + 1.0,
+            };
             let se =
                 (y.narrow(-1, 1, 2) - &b.slopes)
                     .square()
                     .sum_dim_intlist(-1, false, Kind::Float)
                     * &weight;
-            let slope = se.sum(Kind::Float) / (weight.sum(Kind::Float) * 2.0);
+            // At least 1: a batch of chunks that all lack the part's channels weighs nothing.
+            let slope = se.sum(Kind::Float) / (weight.sum(Kind::Float).clamp_min(1.0) * 2.0);
             key + slope * kc.slope_weight
         };
         fit(

@@ -35,7 +35,7 @@ use part::train_part;
 
 pub(crate) use augment::augment;
 pub(crate) use fit::{FitPlan, fit};
-pub(crate) use losses::channel_weights;
+pub(crate) use losses::{channel_weights, masked_mean};
 
 /// Which network a progress event is about.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -122,7 +122,13 @@ pub fn train(input: &TrainInput, progress: &mut dyn Progress) -> Result<Bundle> 
         .filter(|&i| feature_tensors[i].is_some())
         .collect();
     let holdouts = if with_audio.len() >= 2 {
-        held_out_takes(&with_audio, input.validation, config.audio.members)
+        let characters: Vec<&str> = takes.iter().map(|t| t.character.as_str()).collect();
+        held_out_takes(
+            &with_audio,
+            &characters,
+            input.validation,
+            config.audio.members,
+        )
     } else {
         Vec::new()
     };
@@ -411,8 +417,16 @@ struct PartContext<'a> {
 }
 
 /// The take each AudioNet holds out: the validation take first (when one is named), then the
-/// others from the last backwards, round again when there are more members than takes.
-fn held_out_takes(with_audio: &[usize], validation: Option<usize>, members: usize) -> Vec<usize> {
+/// others from the last backwards, round again when there are more members than takes. Where
+/// the takes are of several characters (a cast), the order takes one of each character in
+/// turn, so that every member of the cast gets a held-out take as soon as there are AudioNets
+/// enough.
+fn held_out_takes(
+    with_audio: &[usize],
+    characters: &[&str],
+    validation: Option<usize>,
+    members: usize,
+) -> Vec<usize> {
     let mut order: Vec<usize> = with_audio.iter().rev().copied().collect();
     if let Some(v) = validation
         && let Some(at) = order.iter().position(|&i| i == v)
@@ -420,8 +434,22 @@ fn held_out_takes(with_audio: &[usize], validation: Option<usize>, members: usiz
         let v = order.remove(at);
         order.insert(0, v);
     }
+    // Per character (in order of first appearance), its takes in `order`; then round robin.
+    let mut queues: Vec<(&str, std::collections::VecDeque<usize>)> = Vec::new();
+    for &i in &order {
+        match queues.iter_mut().find(|(c, _)| *c == characters[i]) {
+            Some((_, q)) => q.push_back(i),
+            None => queues.push((characters[i], [i].into())),
+        }
+    }
+    let mut turns = Vec::with_capacity(order.len());
+    while turns.len() < order.len() {
+        for (_, q) in &mut queues {
+            turns.extend(q.pop_front());
+        }
+    }
     (0..members.max(1))
-        .map(|k| order[k % order.len()])
+        .map(|k| turns[k % turns.len()])
         .collect()
 }
 
@@ -429,4 +457,22 @@ fn hash_name(s: &str) -> u64 {
     s.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
         (h ^ u64::from(b)).wrapping_mul(0x100_0000_01b3)
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::held_out_takes;
+
+    #[test]
+    fn held_out_takes_go_from_the_last_and_give_each_cast_member_one() {
+        let one = ["a"; 4];
+        assert_eq!(held_out_takes(&[0, 1, 2, 3], &one, None, 3), [3, 2, 1]);
+        assert_eq!(held_out_takes(&[0, 1, 2, 3], &one, Some(1), 3), [1, 3, 2]);
+        // More members than takes: round again.
+        assert_eq!(held_out_takes(&[0, 2], &one, None, 3), [2, 0, 2]);
+        // A cast: b's only take is held out by the second AudioNet, not never.
+        let cast = ["a", "b", "a", "a"];
+        assert_eq!(held_out_takes(&[0, 1, 2, 3], &cast, None, 3), [3, 1, 2]);
+        assert_eq!(held_out_takes(&[0, 1, 2, 3], &cast, Some(1), 2), [1, 3]);
+    }
 }

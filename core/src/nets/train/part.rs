@@ -48,8 +48,8 @@ pub(super) fn train_part(
     // Every part's weights start from the run's seed, so that a part's initial weights do not
     // depend on how much the parts trained before it drew.
     tch::manual_seed(config.seed as i64);
-    let n_cond = ctx.character.emotions.len();
-    let mut nets = PartNets::new(config, channels.len(), n_cond, ctx.bands, ctx.device);
+    let n_cond = ctx.character.condition_len();
+    let mut nets = PartNets::new(config, channels.len(), ctx.character, ctx.bands, ctx.device);
     if let Some((p, i)) = parent {
         nets.load(p.part_blobs(i), ctx.part)?;
     }
@@ -149,7 +149,7 @@ fn part_tensors(
         .iter()
         .zip(ctx.features)
         .map(|(take, f)| {
-            let cond = data::condition(ctx.character, &take.emotion);
+            let cond = ctx.character.condition(&take.emotion, &take.character);
             data::take_tensors(take, f.as_ref(), &cond, &targets, ctx.device)
         })
         .collect()
@@ -194,6 +194,16 @@ fn train_cvae(
     let cv = &ctx.config.cvae;
     let x_all = Tensor::cat(&tensors.iter().map(|t| &t.values).collect::<Vec<_>>(), 0);
     let c_all = Tensor::cat(&tensors.iter().map(|t| &t.cond).collect::<Vec<_>>(), 0);
+    let m_all = tensors.iter().any(|t| t.present.is_some()).then(|| {
+        let masks: Vec<Tensor> = tensors
+            .iter()
+            .map(|t| match &t.present {
+                Some(p) => p.shallow_clone(),
+                None => t.values.ones_like(),
+            })
+            .collect();
+        Tensor::cat(&masks, 0)
+    });
     let n = x_all.size()[0];
     let steps = ((n as f64 / cv.batch as f64 * cv.epoch_fraction).ceil() as usize).max(1);
     seed_draws(ctx.config, ctx.part, 0x0C0A_E000);
@@ -203,6 +213,7 @@ fn train_cvae(
         let (loss, _, _) = cvae.loss(
             &x_all.index_select(0, &idx),
             &c_all.index_select(0, &idx),
+            m_all.as_ref().map(|m| m.index_select(0, &idx)).as_ref(),
             cv.kl_weight,
         );
         loss
@@ -437,10 +448,14 @@ fn score_held_out(
         KeySource::Keynet => keynet_scores,
         KeySource::Reduction => dense_scores,
     };
+    if ctx.character.cast.is_some() {
+        header.metrics.members = member_scores(ctx, header, &held, holdouts);
+    }
     let names: Vec<&str> = holdouts.iter().map(|&h| tensors[h].name.as_str()).collect();
     header.metrics.validation_take = names.join(", ");
-    header.metrics.rebuild_skill_keynet = HeldOut::mean_rebuild(&held, true);
-    header.metrics.rebuild_skill_decoded = HeldOut::mean_rebuild(&held, false);
+    let held_refs: Vec<&HeldOut> = held.iter().collect();
+    header.metrics.rebuild_skill_keynet = HeldOut::mean_rebuild(&held_refs, true);
+    header.metrics.rebuild_skill_decoded = HeldOut::mean_rebuild(&held_refs, false);
     progress.message(&format!(
         "part {}: held out by the AudioNets: {}; dense skill {:.3} corr {:.3} jitter {:.2}; key \
          file ({}) skill {:.3} corr {:.3} jitter {:.2} key_f1 {:.3} key_ratio {:.2}",
@@ -466,6 +481,34 @@ fn score_held_out(
     header.metrics.keys = Some(keys_scores);
 }
 
+/// A cast's key-file scores per member, over the held-out takes of that member that have some
+/// of the part's channels.
+fn member_scores(
+    ctx: &PartContext,
+    header: &PartHeader,
+    held: &[HeldOut],
+    holdouts: &[usize],
+) -> BTreeMap<String, metrics::Scores> {
+    let mut by_member: BTreeMap<&str, Vec<&HeldOut>> = BTreeMap::new();
+    for (h, &take) in held.iter().zip(holdouts).filter(|(h, _)| h.channels() > 0) {
+        by_member
+            .entry(ctx.takes[take].character.as_str())
+            .or_default()
+            .push(h);
+    }
+    by_member
+        .into_iter()
+        .map(|(member, held)| {
+            // The part's choices (keys and slopes) hold for every member.
+            let scores = match header.keys_from {
+                KeySource::Keynet => HeldOut::keynet_scores(&held, header.slopes),
+                KeySource::Reduction => HeldOut::dense_scores(&held),
+            };
+            (member.to_string(), scores)
+        })
+        .collect()
+}
+
 /// Per channel, the skill of the audio's curves pooled over the held-out takes, and their
 /// correlation take by take (a pooled correlation mixes the takes' offsets in, and a channel
 /// still in one take says nothing there).
@@ -482,6 +525,9 @@ fn channel_scores(
         let (mut sse, mut sst) = (0.0, 0.0);
         let mut corrs = Vec::new();
         for (d, &h) in dense.iter().zip(holdouts) {
+            if !tensors[h].has[ch] {
+                continue;
+            }
             let (pred, truth) = (&d.values[ch], &tensors[h].raw[ch]);
             sse += pred
                 .iter()

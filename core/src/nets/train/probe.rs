@@ -15,10 +15,15 @@ pub(super) fn emotion_probe(
     held_out: usize,
     ctx: &PartContext,
 ) -> Result<Option<EmotionProbe>> {
-    // Dominant emotion per take (None: neutral / unlabelled).
+    // Dominant emotion per take (None: neutral / unlabelled); a cast's member columns follow
+    // the emotions and are not emotions.
+    let emotions = ctx.character.emotions.len();
     let label = |t: &TakeTensors| -> Option<usize> {
         let c = Vec::<f32>::try_from(t.cond.get(0).to_device(Device::Cpu)).ok()?;
-        let (i, &w) = c.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1))?;
+        let (i, &w) = c[..emotions]
+            .iter()
+            .enumerate()
+            .max_by(|a, b| a.1.total_cmp(b.1))?;
         (w > 0.0).then_some(i)
     };
     let labels: Vec<Option<usize>> = tensors.iter().map(label).collect();
@@ -76,7 +81,8 @@ pub(super) fn emotion_probe(
         Some((x, y)) => accuracy(&x, &y),
         None => accuracy(&x_train, &y_train),
     };
-    let n_cond = ctx.character.emotions.len() as i64;
+    // The emotion alone: a cast's member columns at zero (the cast's average).
+    let n_cond = ctx.character.condition_len() as i64;
     let onehot = |e: usize, rows: i64| {
         let mut v = vec![0f32; n_cond as usize];
         v[e] = 1.0;

@@ -22,31 +22,47 @@ impl HeldOut {
     /// Over several held-out takes: the dense scores, the key file's scores and the slope source
     /// that rebuilt the decoded curves better on average.
     pub(super) fn combine(held: &[HeldOut], keynet: bool) -> (Scores, Scores, SlopeSource) {
-        let dense = metrics::mean_scores(&held.iter().map(|h| h.dense).collect::<Vec<_>>());
+        let held: Vec<&HeldOut> = held.iter().collect();
+        let dense = Self::dense_scores(&held);
         if !keynet {
             return (dense, dense, SlopeSource::Decoded);
         }
-        let source = if Self::mean_rebuild(held, true) >= Self::mean_rebuild(held, false) {
+        let source = if Self::mean_rebuild(&held, true) >= Self::mean_rebuild(&held, false) {
             SlopeSource::Keynet
         } else {
             SlopeSource::Decoded
         };
+        (dense, Self::keynet_scores(&held, source), source)
+    }
+
+    /// The mean over `held` of the decoded curves' scores, keyed by the reduction rule.
+    pub(super) fn dense_scores(held: &[&HeldOut]) -> Scores {
+        metrics::mean_scores(&held.iter().map(|h| h.dense).collect::<Vec<_>>())
+    }
+
+    /// The mean over `held` of KeyNet's keys' scores with the slopes from `source`.
+    pub(super) fn keynet_scores(held: &[&HeldOut], source: SlopeSource) -> Scores {
         let i = usize::from(source == SlopeSource::Decoded);
         let keys: Vec<Scores> = held
             .iter()
             .filter_map(|h| h.keynet.as_ref().map(|k| k[i].0))
             .collect();
-        (dense, metrics::mean_scores(&keys), source)
+        metrics::mean_scores(&keys)
     }
 
     /// The mean rebuild skill of KeyNet's keys with its slopes (`keynet`) or the decoded curve's.
-    pub(super) fn mean_rebuild(held: &[HeldOut], keynet: bool) -> Option<f64> {
+    pub(super) fn mean_rebuild(held: &[&HeldOut], keynet: bool) -> Option<f64> {
         let i = usize::from(!keynet);
         let v: Vec<f64> = held
             .iter()
             .filter_map(|h| h.keynet.as_ref().map(|k| k[i].1))
             .collect();
         (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+    }
+
+    /// How many channels the take had to score (0: it lacks all of the part's).
+    pub(super) fn channels(&self) -> usize {
+        self.dense.channels
     }
 }
 
@@ -59,6 +75,20 @@ pub(super) fn held_out_metrics(
 ) -> HeldOut {
     let n = take.frames;
     let start = take.start_frame as f64;
+    // Only the channels the take has are scored (a cast's member may lack some).
+    let kept = |series: Vec<Series>| -> Vec<Series> {
+        series
+            .into_iter()
+            .zip(&take.has)
+            .filter_map(|(s, &has)| has.then_some(s))
+            .collect()
+    };
+    let mean: Vec<f64> = header
+        .mean
+        .iter()
+        .zip(&take.has)
+        .filter_map(|(&m, &has)| has.then_some(m))
+        .collect();
     let truth: Vec<Series> = take
         .raw
         .iter()
@@ -68,6 +98,7 @@ pub(super) fn held_out_metrics(
             key_frames: k.clone(),
         })
         .collect();
+    let truth = kept(truth);
     let reduction = Reduction::default();
     let dense_series: Vec<Series> = dense
         .values
@@ -80,7 +111,7 @@ pub(super) fn held_out_metrics(
             }
         })
         .collect();
-    let dense_scores = metrics::score(&truth, &dense_series, &header.mean);
+    let dense_scores = metrics::score(&truth, &kept(dense_series), &mean);
     if !header.has_key_net {
         return HeldOut {
             dense: dense_scores,
@@ -96,6 +127,7 @@ pub(super) fn held_out_metrics(
             key_frames: Vec::new(),
         })
         .collect();
+    let decoded = kept(decoded);
     let keyed = |tangent: TangentFilter| -> (Scores, f64) {
         let settings = Settings {
             filters: Some(crate::formats::settings::Filters {
@@ -119,9 +151,10 @@ pub(super) fn held_out_metrics(
             key_frames: ch.keys.iter().map(|k| k.frame).collect(),
         })
         .collect();
+        let series = kept(series);
         (
-            metrics::score(&truth, &series, &header.mean),
-            metrics::score(&decoded, &series, &header.mean).skill,
+            metrics::score(&truth, &series, &mean),
+            metrics::score(&decoded, &series, &mean).skill,
         )
     };
     HeldOut {

@@ -1,0 +1,176 @@
+//! A SYNTHETIC cast of two characters on one rig, with different habits (jaw amplitude, on 1s
+//! against on 2s, a lip corner habit): one model trained on both keys each with its own style,
+//! asks who speaks, scores each member on its own held-out take, and trains on a member that
+//! lacks one of the cast's channels without learning from what is not there.
+
+use std::sync::OnceLock;
+
+use audio2rig_core::character::{Cast, Character};
+use audio2rig_core::dataset::Take;
+use audio2rig_core::infer::{InferOptions, Model};
+use audio2rig_core::nets::testing::styled_take;
+use audio2rig_core::nets::{Bundle, Silent, TrainConfig, TrainInput, train};
+use audio2rig_core::synthetic::Style;
+use tch::Device;
+
+const ANN: Style = Style {
+    jaw: 0.5,
+    on: 1,
+    corner: 0.0,
+};
+const BOB: Style = Style {
+    jaw: 1.6,
+    on: 2,
+    corner: 0.4,
+};
+
+fn cast() -> Character {
+    let mut c = Character::new("duo", 24.0);
+    c.cast = Some(Cast {
+        members: vec!["ann".into(), "bob".into()],
+        condition: true,
+    });
+    c
+}
+
+/// Two takes of each; ann's lack the tongue channel (her rig has none).
+fn takes() -> Vec<Take> {
+    let take =
+        |seed, who: &str, style| styled_take(seed, 8.0, (24.0, 1001), 0.0, (who, style)).unwrap();
+    let mut takes = vec![
+        take(1, "ann", &ANN),
+        take(2, "bob", &BOB),
+        take(3, "ann", &ANN),
+        take(4, "bob", &BOB),
+    ];
+    for t in takes.iter_mut().filter(|t| t.character == "ann") {
+        let i = t.channel_index("tongue_ctrl.up").unwrap();
+        t.channels.remove(i);
+        t.values.remove(i);
+        t.keys.remove(i);
+    }
+    takes
+}
+
+fn trained() -> &'static Bundle {
+    static BUNDLE: OnceLock<Bundle> = OnceLock::new();
+    BUNDLE.get_or_init(|| {
+        let (takes, character) = (takes(), cast());
+        let mut config = TrainConfig::tiny();
+        config.threads = 1;
+        config.audio.members = 2;
+        let input = TrainInput {
+            character: &character,
+            takes: &takes,
+            publish_sha256: vec!["0".repeat(64); takes.len()],
+            validation: None,
+            config,
+            parent: None,
+            device: Device::Cpu,
+        };
+        train(&input, &mut Silent).unwrap()
+    })
+}
+
+/// The jaw's peak-to-peak range keyed from a new synthetic shot's audio, for `who`.
+fn jaw_range(model: &Model, audio: &[f32], who: &str) -> f64 {
+    let keys = model
+        .infer(
+            audio,
+            &InferOptions {
+                start_frame: 1001,
+                character: Some(who.into()),
+                ..InferOptions::default()
+            },
+        )
+        .unwrap();
+    let jaw = keys
+        .iter()
+        .find(|c| c.name == "jaw_ctrl.translateY")
+        .unwrap();
+    let values: Vec<f64> = jaw.keys.iter().map(|k| k.value).collect();
+    let (lo, hi) = values
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &v| {
+            (l.min(v), h.max(v))
+        });
+    hi - lo
+}
+
+#[test]
+fn each_member_is_keyed_in_its_own_style_and_scored_on_its_own() {
+    let bundle = trained();
+    let h = &bundle.header;
+    assert_eq!(h.character.condition_len(), h.character.emotions.len() + 2);
+    let mouth = h.parts.iter().find(|p| p.name == "mouth").unwrap();
+    let poses = mouth.poses.as_ref().unwrap();
+    assert_eq!(poses.emotions.len(), h.character.condition_len());
+    // The first two AudioNets held out one take of each member.
+    let members: Vec<&String> = mouth.metrics.members.keys().collect();
+    assert_eq!(
+        members,
+        ["ann", "bob"],
+        "{:?}",
+        mouth.metrics.validation_take
+    );
+
+    let model = Model::new(bundle, Device::Cpu).unwrap();
+    let audio = styled_take(50, 8.0, (24.0, 1001), 0.0, ("", &Style::default()))
+        .unwrap()
+        .audio;
+    let (ann, bob) = (
+        jaw_range(&model, &audio, "ann"),
+        jaw_range(&model, &audio, "bob"),
+    );
+    // The truth's ratio is 1.6 / 0.5 = 3.2; the tiny networks need only show the direction.
+    assert!(
+        bob > 1.3 * ann,
+        "bob's jaw range {bob:.3} against ann's {ann:.3}"
+    );
+
+    let ask = |who: Option<&str>| {
+        model
+            .infer(
+                &audio,
+                &InferOptions {
+                    start_frame: 1001,
+                    character: who.map(String::from),
+                    ..InferOptions::default()
+                },
+            )
+            .unwrap_err()
+            .to_string()
+    };
+    let e = ask(None);
+    assert!(
+        e.contains("name the character") && e.contains("ann, bob"),
+        "{e}"
+    );
+    let e = ask(Some("carl"));
+    assert!(e.contains("\"carl\"") && e.contains("duo"), "{e}");
+}
+
+#[test]
+fn a_member_without_a_channel_trains_it_from_the_others_only() {
+    let bundle = trained();
+    let tongue = bundle
+        .header
+        .parts
+        .iter()
+        .find(|p| p.name == "tongue")
+        .expect("the tongue part trains on bob's takes");
+    // Its mean is bob's tongue alone (ann's frames are absent, not zeros at the mean).
+    let takes = takes();
+    let bob: Vec<f64> = takes
+        .iter()
+        .filter(|t| t.character == "bob")
+        .flat_map(|t| t.values[t.channel_index("tongue_ctrl.up").unwrap()].clone())
+        .collect();
+    let mean = bob.iter().sum::<f64>() / bob.len() as f64;
+    assert!((tongue.mean[0] - mean).abs() < 1e-9);
+    // Scored only where the channel is: bob's held-out take (ann's would score a constant).
+    let scored: Vec<&String> = tongue.metrics.members.keys().collect();
+    assert_eq!(scored, ["bob"]);
+    let skill = tongue.metrics.keys.unwrap().skill;
+    assert_eq!(skill, tongue.metrics.members["bob"].skill);
+}
