@@ -307,6 +307,8 @@ fn model_candidate(model: &Model, test: &Take, name: &str, keying: Keying) -> Re
     let opts = InferOptions {
         start_frame: test.audio_start_frame.round() as i64,
         keying,
+        // A cast's model keys the take for its own character.
+        character: (!test.character.is_empty()).then(|| test.character.clone()),
         ..InferOptions::default()
     };
     let channels = model

@@ -155,6 +155,17 @@ impl Model {
                     trained_for()
                 )));
             }
+            Some(name)
+                if members.iter().any(|m| m == name)
+                    && !self.header.manifest.iter().any(|t| t.character == name) =>
+            {
+                // Its condition column never saw a frame: what it would give is untrained.
+                return Err(Error::Invalid(format!(
+                    "the model of the cast {:?} was trained without a take of {name:?}: publish \
+                     a shot of {name:?} and retrain the cast",
+                    c.name
+                )));
+            }
             other => other,
         };
         let mut cond = controls::emotion_conditions(emotion, &c.emotions, start_frame, frames)?;

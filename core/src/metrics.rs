@@ -38,10 +38,19 @@ pub struct Scores {
     /// F1 of key frames matched one-to-one within [`KEY_MATCH_FRAMES`].
     #[serde(deserialize_with = "number_or_nan")]
     pub key_f1: f64,
+    /// The mean, over the channels `corr` reads, of the prediction's standard deviation over the
+    /// truth's: 1 moves as much as the truth, below 1 too little (a style statistic: a cast's
+    /// members differ in how far they move). Scores from before read NaN.
+    #[serde(default = "nan", deserialize_with = "number_or_nan")]
+    pub amplitude_ratio: f64,
     #[serde(default)]
     pub channels: usize,
     #[serde(default)]
     pub frames: usize,
+}
+
+fn nan() -> f64 {
+    f64::NAN
 }
 
 fn number_or_nan<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
@@ -75,6 +84,7 @@ pub fn score(truth: &[Series], pred: &[Series], train_mean: &[f64]) -> Scores {
     let mut jitter_truth = 0.0;
     let (mut n, mut n_vel, mut n_acc) = (0usize, 0usize, 0usize);
     let mut corrs = Vec::new();
+    let mut amplitudes = Vec::new();
     let (mut tp, mut pred_keys, mut truth_keys) = (0usize, 0usize, 0usize);
     for ((t, p), &mean) in truth.iter().zip(pred).zip(train_mean) {
         assert_eq!(
@@ -97,8 +107,10 @@ pub fn score(truth: &[Series], pred: &[Series], train_mean: &[f64]) -> Scores {
         jitter_truth += tdd.iter().map(|v| v.abs()).sum::<f64>();
         jitter_pred += pdd.iter().map(|v| v.abs()).sum::<f64>();
         n_acc += tdd.len();
-        if std(&t.values) > CORR_MIN_STD {
+        let truth_std = std(&t.values);
+        if truth_std > CORR_MIN_STD {
             corrs.push(pearson(&t.values, &p.values));
+            amplitudes.push(std(&p.values) / truth_std);
         }
         tp += matched_keys(&t.key_frames, &p.key_frames, KEY_MATCH_FRAMES);
         pred_keys += p.key_frames.len();
@@ -121,6 +133,11 @@ pub fn score(truth: &[Series], pred: &[Series], train_mean: &[f64]) -> Scores {
         ),
         key_count_ratio: ratio(pred_keys as f64, truth_keys as f64),
         key_f1,
+        amplitude_ratio: if amplitudes.is_empty() {
+            f64::NAN
+        } else {
+            mean(&amplitudes)
+        },
         channels: truth.len(),
         frames: truth.first().map_or(0, |t| t.values.len()),
     }
@@ -144,6 +161,7 @@ pub fn mean_scores(scores: &[Scores]) -> Scores {
         jitter_ratio: m(|s| s.jitter_ratio),
         key_count_ratio: m(|s| s.key_count_ratio),
         key_f1: m(|s| s.key_f1),
+        amplitude_ratio: m(|s| s.amplitude_ratio),
         channels: scores.iter().map(|s| s.channels).max().unwrap_or(0),
         frames: scores.iter().map(|s| s.frames).sum(),
     }
@@ -225,6 +243,7 @@ mod tests {
             jitter_ratio: f64::INFINITY,
             key_count_ratio: 1.0,
             key_f1: 0.5,
+            amplitude_ratio: 0.8,
             channels: 3,
             frames: 10,
         };
@@ -233,6 +252,12 @@ mod tests {
         let back: Scores = serde_json::from_str(&text).unwrap();
         assert!(back.corr.is_nan() && back.jitter_ratio.is_nan());
         assert_eq!((back.skill, back.key_f1, back.channels), (0.25, 0.5, 3));
+        assert_eq!(back.amplitude_ratio, 0.8);
+        // Scores written before the amplitude ratio existed read it as NaN.
+        let old = text.replace(",\"amplitude_ratio\":0.8", "");
+        assert!(!old.contains("amplitude"), "{old}");
+        let back: Scores = serde_json::from_str(&old).unwrap();
+        assert!(back.amplitude_ratio.is_nan());
     }
 
     fn series(values: &[f64], keys: &[f64]) -> Series {

@@ -148,6 +148,26 @@ fn each_member_is_keyed_in_its_own_style_and_scored_on_its_own() {
     );
     let e = ask(Some("carl"));
     assert!(e.contains("\"carl\"") && e.contains("duo"), "{e}");
+    // A member the model never saw a take of has an untrained condition: refused.
+    let mut unseen = bundle.clone();
+    for t in &mut unseen.header.manifest {
+        if t.character == "bob" {
+            t.character = "ann".into();
+        }
+    }
+    let unseen = Model::new(&unseen, Device::Cpu).unwrap();
+    let e = unseen
+        .infer(
+            &audio,
+            &InferOptions {
+                start_frame: 1001,
+                character: Some("bob".into()),
+                ..InferOptions::default()
+            },
+        )
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("without a take of \"bob\""), "{e}");
 }
 
 #[test]

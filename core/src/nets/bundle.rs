@@ -85,6 +85,9 @@ pub struct ManifestEntry {
     pub emotion: BTreeMap<String, f64>,
     /// Whether an AudioNet held this take out (and scored the model on it).
     pub validation: bool,
+    /// The take's character (a cast's member; empty in bundles from before casts).
+    #[serde(default, skip_serializing_if = "String::is_empty")]
+    pub character: String,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -285,6 +285,7 @@ fn assemble(
             frames: t.frame_count(),
             emotion: t.emotion.clone(),
             validation: holdouts.contains(&i),
+            character: t.character.clone(),
         })
         .collect();
     let mut bundle = Bundle {
