@@ -6,6 +6,7 @@ pub mod audio;
 pub mod baseline;
 pub mod character;
 pub mod controls;
+pub mod coverage;
 pub mod curve;
 pub mod cv;
 pub mod dataset;

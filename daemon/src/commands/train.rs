@@ -5,6 +5,7 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use audio2rig_core::character::Character;
+use audio2rig_core::coverage::{Coverage, coverage};
 use audio2rig_core::dataset::Take;
 use audio2rig_core::formats::sha256_file;
 use audio2rig_core::nets::bundle::{Bundle, FitReport, KeySource};
@@ -246,6 +247,13 @@ pub fn train(opts: &TrainOptions) -> Result<Bundle> {
         )));
     }
     let mut progress = Bars::new(opts.progress);
+    // Too little data trains anyway (a first model beats none), but says so, with its figures.
+    for warning in coverage(&character, &takes)
+        .iter()
+        .flat_map(Coverage::warnings)
+    {
+        tracing::warn!("{warning}");
+    }
     let bundle = nets::train(
         &TrainInput {
             character: &character,
