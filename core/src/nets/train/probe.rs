@@ -15,18 +15,11 @@ pub(super) fn emotion_probe(
     held_out: usize,
     ctx: &PartContext,
 ) -> Result<Option<EmotionProbe>> {
-    // Dominant emotion per take (None: neutral / unlabelled); a cast's member columns follow
-    // the emotions and are not emotions.
     let emotions = ctx.character.emotions.len();
-    let label = |t: &TakeTensors| -> Option<usize> {
-        let c = Vec::<f32>::try_from(t.cond.get(0).to_device(Device::Cpu)).ok()?;
-        let (i, &w) = c[..emotions]
-            .iter()
-            .enumerate()
-            .max_by(|a, b| a.1.total_cmp(b.1))?;
-        (w > 0.0).then_some(i)
-    };
-    let labels: Vec<Option<usize>> = tensors.iter().map(label).collect();
+    let labels: Vec<Option<usize>> = tensors
+        .iter()
+        .map(|t| dominant_emotion(t, emotions))
+        .collect();
     let mut classes: Vec<usize> = labels.iter().flatten().copied().collect();
     classes.sort_unstable();
     classes.dedup();
@@ -130,4 +123,15 @@ pub(super) fn emotion_probe(
         prior_accuracy: prior_ok / prior_n.max(1.0),
         swapped_accuracy: swap_ok / swap_n.max(1.0),
     }))
+}
+
+/// A take's dominant emotion (None: neutral / unlabelled); a cast's member columns follow the
+/// `emotions` and are not emotions.
+fn dominant_emotion(t: &TakeTensors, emotions: usize) -> Option<usize> {
+    let c = Vec::<f32>::try_from(t.cond.get(0).to_device(Device::Cpu)).ok()?;
+    let (i, &w) = c[..emotions.min(c.len())]
+        .iter()
+        .enumerate()
+        .max_by(|a, b| a.1.total_cmp(b.1))?;
+    (w > 0.0).then_some(i)
 }
