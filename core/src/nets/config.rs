@@ -325,6 +325,11 @@ pub struct AudioNetConfig {
     /// Weight of `1 - Pearson correlation` per channel (pooled over the batch), averaged over
     /// channels: scale-free, so channels that move little in training still get tracked.
     pub corr_weight: f64,
+    /// Weight of the squared gap between the prediction's and the truth's standard deviation
+    /// per channel (normalised units, pooled over the batch): against the regression to the mean
+    /// that shrinks a held-out take's big shapes (docs/experiments.md, fold 1114_2_03). 0: off.
+    #[serde(default)]
+    pub amplitude_weight: f64,
     /// Channel weights in the value losses: (variance / mean variance)^power; 1 weights like the
     /// metrics (raw units), 0 weights every normalised channel alike.
     pub channel_weight_power: f64,
@@ -391,6 +396,7 @@ impl Default for AudioNetConfig {
             // skill from 0.22 to 0.27; 1.0 reached corr 0.39 but skill 0.23 and jitter 0.43
             // (docs/networks.md).
             corr_weight: 0.3,
+            amplitude_weight: 0.0,
             channel_weight_power: 1.0,
             chunk: 96,
             batch: 16,

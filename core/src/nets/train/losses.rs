@@ -34,6 +34,21 @@ pub(super) fn correlation_loss(pred: &Tensor, truth: &Tensor) -> Tensor {
     (-(cov / (sp * st)) + 1.0).mean(Kind::Float)
 }
 
+/// The squared gap between the standard deviations of `pred` and `truth` per channel over all
+/// frames of the batch, averaged over channels.
+pub(super) fn amplitude_loss(pred: &Tensor, truth: &Tensor) -> Tensor {
+    let c = *pred.size().last().unwrap_or(&1);
+    let sd = |x: &Tensor| {
+        let x = x.reshape([-1, c]);
+        ((&x - x.mean_dim(0, true, Kind::Float))
+            .square()
+            .mean_dim(0, false, Kind::Float)
+            + 1e-6)
+            .sqrt()
+    };
+    (sd(pred) - sd(truth)).square().mean(Kind::Float)
+}
+
 /// (variance / mean variance)^power per channel, normalised to mean 1.
 pub(crate) fn channel_weights(std: &[f64], power: f64, device: Device) -> Tensor {
     let var: Vec<f64> = std.iter().map(|s| s * s).collect();
@@ -64,5 +79,19 @@ mod tests {
         assert_eq!(mean(None), 51.0);
         // Nothing present: 0, not a division by zero.
         assert_eq!(mean(Some(&present.zeros_like())), 0.0);
+    }
+
+    #[test]
+    fn the_amplitude_loss_sees_scale_not_offset_or_timing() {
+        let t = Tensor::from_slice(&[0f32, 1.0, 0.0, -1.0]).view([1, 4, 1]);
+        let loss = |p: &Tensor| f64::try_from(amplitude_loss(p, &t)).unwrap();
+        assert!(loss(&(&t + 3.0)) < 1e-9);
+        assert!(loss(&t.flip([1])) < 1e-9);
+        // Half the motion: the std gap (0.707 - 0.354) squared.
+        assert!(
+            (loss(&(&t * 0.5)) - 0.125).abs() < 1e-4,
+            "{}",
+            loss(&(&t * 0.5))
+        );
     }
 }

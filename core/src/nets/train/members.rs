@@ -10,7 +10,7 @@ use tch::{Device, Kind, Tensor, nn};
 
 use super::augment::{augment, band_gain, degrade_curve};
 use super::fit::{FitPlan, fit};
-use super::losses::{channel_weights, correlation_loss, masked_mean};
+use super::losses::{amplitude_loss, channel_weights, correlation_loss, masked_mean};
 use super::{Net, PartContext, Progress, concurrent, hash_name};
 use crate::Result;
 use crate::nets::audio_net::AudioNet;
@@ -236,14 +236,18 @@ impl<'a> MemberData<'a> {
                 let present = b.present.as_ref();
                 let err = (&dec - &b.values).square() * &self.weights;
                 loss = loss + masked_mean(&err, present) * ac.value_weight;
+                // The batch-pooled terms: where a channel is absent both sides are zeroed, no
+                // target that is not there (those frames still join the channel's pooled
+                // statistics as (0, 0)).
+                let (d, v) = match present {
+                    Some(m) => (&dec * m, &b.values * m),
+                    None => (dec.shallow_clone(), b.values.shallow_clone()),
+                };
                 if ac.corr_weight > 0.0 {
-                    // Where a channel is absent both are zeroed: no target that is not there
-                    // (those frames still join the channel's batch correlation as (0, 0)).
-                    let (d, v) = match present {
-                        Some(m) => (&dec * m, &b.values * m),
-                        None => (dec.shallow_clone(), b.values.shallow_clone()),
-                    };
                     loss = loss + correlation_loss(&d, &v) * ac.corr_weight;
+                }
+                if ac.amplitude_weight > 0.0 {
+                    loss = loss + amplitude_loss(&d, &v) * ac.amplitude_weight;
                 }
                 if ac.velocity_weight > 0.0 && len > 1 {
                     let l = len as i64;
