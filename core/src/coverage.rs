@@ -13,9 +13,14 @@ use crate::dataset::{STILL_RANGE, Take};
 pub const MIN_SHOTS: usize = 3;
 /// Less audio than this, in minutes: held-out skill is well below what more data gives.
 pub const MIN_AUDIO_MINUTES: f64 = 4.0;
-/// A moving channel whose range over every take stays below this barely moves: its held-out
-/// curve is mostly noise against the truth.
-pub const MIN_CHANNEL_RANGE: f64 = 0.05;
+/// A shot counts for a channel when the channel's range in it reaches this (5 % of a blend
+/// shape's 0-1).
+pub const SHOT_RANGE: f64 = 0.05;
+/// A channel that moves in fewer shots than this cannot be checked on a held-out take: on
+/// FACEGOOD `mouth_chinRaise_u` moves in 1 of the 5 takes and `mouth_lipStretch_l/r` in 2; the
+/// held-out takes of a model trained on all five had them still (no correlation to measure,
+/// skill -7.8 and -10.2 against their still truth).
+pub const MIN_CHANNEL_SHOTS: usize = 2;
 
 /// The data of one character (or of a whole cast).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -27,11 +32,20 @@ pub struct Coverage {
     pub parts: Vec<PartCoverage>,
 }
 
-/// A part's channels that move, each with its range (max - min over the takes).
+/// A part's channels that move.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct PartCoverage {
     pub part: String,
-    pub ranges: Vec<(String, f64)>,
+    pub channels: Vec<ChannelCoverage>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ChannelCoverage {
+    pub name: String,
+    /// max - min over every take.
+    pub range: f64,
+    /// The shots in which its range reaches [`SHOT_RANGE`].
+    pub shots: usize,
 }
 
 /// The coverage of `takes` for `character`: one entry for a single character; for a cast, one
@@ -61,32 +75,9 @@ fn count(name: &str, character: &Character, takes: &[&Take]) -> Coverage {
     let parts = character
         .parts
         .iter()
-        .map(|part| {
-            let mut ranges: Vec<(String, f64, f64)> = Vec::new();
-            for t in takes {
-                for (name, values) in t.channels.iter().zip(&t.values) {
-                    if character.part_of(name).is_none_or(|p| p.name != part.name) {
-                        continue;
-                    }
-                    let (lo, hi) = values
-                        .iter()
-                        .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &v| {
-                            (l.min(v), h.max(v))
-                        });
-                    match ranges.iter_mut().find(|r| &r.0 == name) {
-                        Some(r) => (r.1, r.2) = (r.1.min(lo), r.2.max(hi)),
-                        None => ranges.push((name.clone(), lo, hi)),
-                    }
-                }
-            }
-            PartCoverage {
-                part: part.name.clone(),
-                ranges: ranges
-                    .into_iter()
-                    .map(|(n, lo, hi)| (n, hi - lo))
-                    .filter(|(_, r)| *r > STILL_RANGE)
-                    .collect(),
-            }
+        .map(|part| PartCoverage {
+            part: part.name.clone(),
+            channels: channel_coverage(character, &part.name, takes),
         })
         .collect();
     Coverage {
@@ -95,6 +86,37 @@ fn count(name: &str, character: &Character, takes: &[&Take]) -> Coverage {
         audio_minutes: seconds / 60.0,
         parts,
     }
+}
+
+/// The channels of `part` that move anywhere in `takes`, in order of first appearance.
+fn channel_coverage(character: &Character, part: &str, takes: &[&Take]) -> Vec<ChannelCoverage> {
+    // Per channel: lowest, highest, shots where it moves.
+    let mut seen: Vec<(String, f64, f64, usize)> = Vec::new();
+    for t in takes {
+        for (name, values) in t.channels.iter().zip(&t.values) {
+            if character.part_of(name).is_none_or(|p| p.name != part) {
+                continue;
+            }
+            let (lo, hi) = values
+                .iter()
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &v| {
+                    (l.min(v), h.max(v))
+                });
+            let moves = usize::from(hi - lo >= SHOT_RANGE);
+            match seen.iter_mut().find(|c| &c.0 == name) {
+                Some(c) => (c.1, c.2, c.3) = (c.1.min(lo), c.2.max(hi), c.3 + moves),
+                None => seen.push((name.clone(), lo, hi, moves)),
+            }
+        }
+    }
+    seen.into_iter()
+        .filter(|(_, lo, hi, _)| hi - lo > STILL_RANGE)
+        .map(|(name, lo, hi, shots)| ChannelCoverage {
+            name,
+            range: hi - lo,
+            shots,
+        })
+        .collect()
 }
 
 impl Coverage {
@@ -116,19 +138,26 @@ impl Coverage {
                 self.audio_minutes
             ));
         }
-        for part in &self.parts {
-            let small: Vec<String> = part
-                .ranges
+        // With fewer shots than that, the line above says it for every channel.
+        let checked = if self.shots >= MIN_CHANNEL_SHOTS {
+            &self.parts[..]
+        } else {
+            &[]
+        };
+        for part in checked {
+            let few: Vec<String> = part
+                .channels
                 .iter()
-                .filter(|(_, r)| *r < MIN_CHANNEL_RANGE)
-                .map(|(n, r)| format!("{n} ({r:.3})"))
+                .filter(|c| c.shots < MIN_CHANNEL_SHOTS)
+                .map(|c| format!("{} ({} shot(s), range {:.3})", c.name, c.shots, c.range))
                 .collect();
-            if !small.is_empty() {
+            if !few.is_empty() {
                 out.push(format!(
-                    "{who}: part {}: {} barely move (range below {MIN_CHANNEL_RANGE}): their \
-                     keys will be mostly noise",
+                    "{who}: part {}: {} move(s) by {SHOT_RANGE} or more in fewer than \
+                     {MIN_CHANNEL_SHOTS} shots: no held-out take can check them, and their keys \
+                     may be noise",
                     part.part,
-                    small.join(", ")
+                    few.join(", ")
                 ));
             }
         }
@@ -173,17 +202,22 @@ mod tests {
             w[0].contains("bob: 1 shot(s)") && w[1].contains("0.3 minutes"),
             "{w:?}"
         );
-        // The head never moves: not listed at all; the jaw moves far: no warning.
+        // The head never moves: not listed at all; the jaw moves in every shot.
         let upper = ann.parts.iter().find(|p| p.part == "upper").unwrap();
-        assert!(upper.ranges.iter().all(|(n, _)| !n.starts_with("head")));
-        // A jaw that barely moves in every take is named, with its range.
-        for t in &mut takes {
+        assert!(upper.channels.iter().all(|c| !c.name.starts_with("head")));
+        let mouth = &ann.parts[0].channels[0];
+        assert_eq!(
+            (mouth.name.as_str(), mouth.shots),
+            ("jaw_ctrl.translateY", 12)
+        );
+        // A jaw that moves in one shot only is named, with its figures.
+        for t in &mut takes[1..] {
             let i = t.channel_index("jaw_ctrl.translateY").unwrap();
             t.values[i].iter_mut().for_each(|v| *v *= 0.02);
         }
         let w = coverage(&c, &takes)[0].warnings();
         assert!(
-            w.len() == 1 && w[0].contains("part mouth: jaw_ctrl.translateY"),
+            w.len() == 1 && w[0].contains("part mouth: jaw_ctrl.translateY (1 shot(s), range"),
             "{w:?}"
         );
     }
