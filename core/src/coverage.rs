@@ -11,8 +11,10 @@ use crate::dataset::{STILL_RANGE, Take};
 /// Fewer shots with audio than this: the AudioNets' held-out scores rest on one or two takes,
 /// and each member trains on what is left (at least two are needed to train at all).
 pub const MIN_SHOTS: usize = 3;
-/// Less audio than this, in minutes: held-out skill is well below what more data gives.
-pub const MIN_AUDIO_MINUTES: f64 = 4.0;
+/// Less audio than this, in minutes, and the networks may not beat ridge. Measured on FACEGOOD
+/// session 2 (leave-one-take-out, seed 1): trained on 2 takes (3.7 minutes) the key file scored
+/// 0.173 against ridge's 0.189; on 3 takes (5.6 minutes) 0.269 against 0.193.
+pub const MIN_AUDIO_MINUTES: f64 = 5.0;
 /// A shot counts for a channel when the channel's range in it reaches this (5 % of a blend
 /// shape's 0-1).
 pub const SHOT_RANGE: f64 = 0.05;
@@ -182,7 +184,7 @@ mod tests {
             members: vec!["ann".into(), "bob".into()],
             condition: true,
         });
-        let mut takes: Vec<Take> = (1..=12).map(|s| take(s, "ann")).collect();
+        let mut takes: Vec<Take> = (1..=15).map(|s| take(s, "ann")).collect();
         takes.push(take(20, "bob"));
         let covered = coverage(&c, &takes);
         assert_eq!(
@@ -193,8 +195,8 @@ mod tests {
             ["ann", "bob", "duo"]
         );
         let (ann, bob, duo) = (&covered[0], &covered[1], &covered[2]);
-        assert_eq!((ann.shots, bob.shots, duo.shots), (12, 1, 13));
-        assert!((ann.audio_minutes - 4.0).abs() < 1e-9);
+        assert_eq!((ann.shots, bob.shots, duo.shots), (15, 1, 16));
+        assert!((ann.audio_minutes - 5.0).abs() < 1e-9);
         assert!(ann.warnings().is_empty(), "{:?}", ann.warnings());
         let w = bob.warnings();
         assert_eq!(w.len(), 2, "{w:?}");
@@ -208,7 +210,7 @@ mod tests {
         let mouth = &ann.parts[0].channels[0];
         assert_eq!(
             (mouth.name.as_str(), mouth.shots),
-            ("jaw_ctrl.translateY", 12)
+            ("jaw_ctrl.translateY", 15)
         );
         // A jaw that moves in one shot only is named, with its figures.
         for t in &mut takes[1..] {
