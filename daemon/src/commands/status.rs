@@ -51,15 +51,8 @@ pub fn run(args: StatusArgs) -> anyhow::Result<()> {
                 let models = ModelStore::new(db.clone(), Default::default());
                 let shots = Shots::new(db.clone());
                 let hosts = Hosts::new(db.clone());
-                let r = status::build(
-                    &queue,
-                    &models,
-                    &shots,
-                    &hosts,
-                    config.characters.keys(),
-                    None,
-                )
-                .await;
+                let r =
+                    status::build(&queue, &models, &shots, &hosts, &config.characters, None).await;
                 db.close().await;
                 anyhow::Ok(r?)
             })?

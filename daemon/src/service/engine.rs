@@ -67,6 +67,8 @@ pub struct Trained {
     pub bundle: Vec<u8>,
     /// Held-out skill (docs/design.md, "Metrics") of the key file's curves; the gate reads it.
     pub skill: f64,
+    /// A cast's skill per member ([`member_skills`]); the gate compares each one.
+    pub member_skills: BTreeMap<String, f64>,
     /// Other metrics and notes, kept with the model.
     pub metrics: BTreeMap<String, serde_json::Value>,
 }
@@ -247,6 +249,7 @@ pub fn train(req: &TrainRequest<'_>) -> Result<Trained> {
     Ok(Trained {
         bundle: bundle.to_bytes()?,
         skill,
+        member_skills: member_skills(h),
         metrics,
     })
 }
@@ -264,14 +267,49 @@ fn json<T: serde::Serialize>(value: &T) -> serde_json::Value {
 /// is not a number (a validation take on which it never moves) is left out; NaN when no part has a
 /// skill (the gate refuses it).
 pub fn validation_skill(h: &nets::bundle::BundleHeader) -> f64 {
+    weighted_skill(h, |p| {
+        let summary = p.metrics.keys.as_ref().or(p.metrics.dense.as_ref())?;
+        Some((summary.skill, p.channels.len()))
+    })
+}
+
+/// A cast's skill per member, as [`validation_skill`] over each member's own held-out takes
+/// (`PartMetrics::members`), each part weighted by the channels scored for that member (a
+/// member lacks some of the cast's channels). The gate compares each member on its own. Empty
+/// for a character alone; a member no part scored is absent.
+pub fn member_skills(h: &nets::bundle::BundleHeader) -> BTreeMap<String, f64> {
+    let members = h.parts.iter().flat_map(|p| p.metrics.members.keys());
+    let members: std::collections::BTreeSet<&String> = members.collect();
+    members
+        .into_iter()
+        .map(|m| {
+            let skill = weighted_skill(h, |p| {
+                let s = p.metrics.members.get(m)?;
+                Some((
+                    s.skill,
+                    if s.channels > 0 {
+                        s.channels
+                    } else {
+                        p.channels.len()
+                    },
+                ))
+            });
+            (m.clone(), skill)
+        })
+        .collect()
+}
+
+/// The mean of the parts' `(skill, channels)`, weighted by the channels; parts without a
+/// finite skill are left out; NaN when none has one.
+fn weighted_skill(
+    h: &nets::bundle::BundleHeader,
+    part: impl Fn(&nets::bundle::PartHeader) -> Option<(f64, usize)>,
+) -> f64 {
     let (mut sum, mut weight) = (0.0, 0.0);
-    for p in &h.parts {
-        let summary = p.metrics.keys.as_ref().or(p.metrics.dense.as_ref());
-        if let Some(s) = summary
-            && s.skill.is_finite()
-        {
-            let w = p.channels.len() as f64;
-            sum += w * s.skill;
+    for (skill, channels) in h.parts.iter().filter_map(&part) {
+        if skill.is_finite() {
+            let w = channels as f64;
+            sum += w * skill;
             weight += w;
         }
     }
@@ -321,8 +359,12 @@ pub fn load(bytes: &[u8], device: DeviceChoice) -> Result<Model> {
 
 /// What to key.
 pub struct InferRequest<'a> {
-    /// The character the drop is for (the model must be its model).
+    /// The configured character whose model keys the drop (the model must be its model): the
+    /// speaker, or the speaker's cast.
     pub character: &'a Character,
+    /// The cast's member who speaks (the model's condition; the key file names it); `None` for
+    /// a character alone.
+    pub member: Option<&'a str>,
     /// The decoded WAV (16 kHz mono).
     pub audio: &'a Audio,
     pub settings: &'a Settings,
@@ -346,7 +388,7 @@ pub fn infer(model: &Model, req: &InferRequest<'_>) -> Result<KeyFile> {
         settings: req.settings.clone(),
         constants: false,
         keying: Default::default(),
-        character: Some(req.character.name.clone()),
+        character: Some(req.member.unwrap_or(&req.character.name).to_string()),
     };
     // A panic in another inference leaves the networks as they were: the poison is ignored.
     let nets = model.nets.lock().unwrap_or_else(|e| e.into_inner());
@@ -376,7 +418,11 @@ pub fn key_file(
         fps: h.fps,
         start_frame: opts.start_frame,
         end_frame: opts.start_frame + n as i64 - 1,
-        character: h.character.name.clone(),
+        // Who speaks: a cast's keys name the member they were keyed for.
+        character: opts
+            .character
+            .clone()
+            .unwrap_or_else(|| h.character.name.clone()),
         model: model_ref,
         audio: AudioRef {
             sha256: audio_sha256,
@@ -492,6 +538,7 @@ mod tests {
                 &model,
                 &InferRequest {
                     character,
+                    member: None,
                     audio: &audio,
                     settings: &settings,
                     audio_sha256: &"1".repeat(64),

@@ -2,8 +2,8 @@
 //! sha256 (a folder copied in file by file may show publish.json before the rest: it is checked
 //! again until it matches). A counted version is recorded in the database (which supersedes the
 //! older versions of the shot) and validated by an ingest job: the frame range against the audio,
-//! NaNs, and the channels against the character's config. A valid version tells the scheduler
-//! that the character's data changed.
+//! NaNs, and the channels against the character's config (a cast's member: the cast's). A valid
+//! version tells the scheduler that the data of the character (or of its cast) changed.
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -73,7 +73,7 @@ impl Publishes {
                     .status_detail
                     .as_deref()
                     .is_some_and(|d| d.contains(NOT_CONFIGURED))
-                && handle.character(&shot.character).is_some();
+                && handle.serving(&shot.character).is_some();
             if shot.status != ShotStatus::Seen && !revalidate {
                 known.insert(path, shot.content_sha256);
             }
@@ -196,7 +196,7 @@ impl Publishes {
                 .status_detail
                 .as_deref()
                 .is_some_and(|d| d.contains(NOT_CONFIGURED))
-            && h.character(&shot.character).is_some();
+            && h.serving(&shot.character).is_some();
         if revalidate {
             // The character has been added to the config since: validate it again.
             if let Err(e) = h.shots.set_status(shot.id, ShotStatus::Seen, None).await {

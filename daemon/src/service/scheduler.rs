@@ -1,7 +1,8 @@
 //! Retraining: when a character's data changes, a retrain is scheduled after a quiet period (a new
 //! publish within it moves it back, so ten publishes in a row give one retrain). The retrain
 //! fine-tunes the active model on all the character's current data (the newest version of each
-//! shot); the gate decides whether the candidate becomes active. The nightly schedule trains every
+//! shot); the gate decides whether the candidate becomes active. A cast is one character here: a
+//! publish of any member moves the cast's retrain, which trains on every member's shots. The nightly schedule trains every
 //! character that had new data since its last full training from scratch.
 //!
 //! Training jobs are keyed `train:<character>:<data hash>` (`full-<data hash>` for the nightly
@@ -24,13 +25,15 @@ use crate::service::state::{Event, Handle};
 /// they were).
 const LOG: &str = "audio2rig_daemon::scheduler";
 
-/// The shots a character trains on: ingested, and the newest version of each shot.
+/// The shots a character (or a cast: its members') trains on: ingested, and the newest version
+/// of each shot of each member.
 pub async fn dataset(h: &Handle, character: &str) -> audio2rig_jobs::Result<Vec<Shot>> {
-    let shots = h
-        .shots
-        .list(Some(character), Some(ShotStatus::Ingested))
-        .await?;
-    let mut newest: BTreeMap<(String, String, String), Shot> = BTreeMap::new();
+    let mut shots = Vec::new();
+    for name in crate::show::character::publishers(&h.config.characters, character) {
+        shots.extend(h.shots.list(Some(name), Some(ShotStatus::Ingested)).await?);
+    }
+    // Two members may both be published in one shot: the newest is per member.
+    let mut newest: BTreeMap<(String, String, String, String), Shot> = BTreeMap::new();
     for s in shots {
         let local = h.config.paths.to_local(std::path::Path::new(&s.path));
         let root = h
@@ -39,7 +42,7 @@ pub async fn dataset(h: &Handle, character: &str) -> audio2rig_jobs::Result<Vec<
             .find(|l| local.starts_with(&l.root))
             .map(|l| l.root.display().to_string())
             .unwrap_or_default();
-        let key = (root, s.seq.clone(), s.shot.clone());
+        let key = (root, s.seq.clone(), s.shot.clone(), s.character.clone());
         match newest.get(&key) {
             Some(old) if old.publish_version >= s.publish_version => {}
             _ => {

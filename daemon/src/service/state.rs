@@ -328,9 +328,15 @@ impl Handle {
         Ok(loaded)
     }
 
-    /// The character config of a configured character.
+    /// The character config of a configured character (a cast by its own name).
     pub fn character(&self, name: &str) -> Option<&audio2rig_core::character::Character> {
         self.config.characters.get(name)
+    }
+
+    /// The configured character whose model serves `speaker` (the cast, for one of its
+    /// members), by its config key, with its config ([`crate::show::character::serving`]).
+    pub fn serving(&self, speaker: &str) -> Option<(&str, &audio2rig_core::character::Character)> {
+        crate::show::character::serving(&self.config.characters, speaker)
     }
 }
 

@@ -8,6 +8,8 @@ use std::time::Duration;
 use audio2rig_jobs::{Hosts, JobFilter, JobKind, JobState, ModelState, ModelStore, Queue, Shots};
 use serde::{Deserialize, Serialize};
 
+use audio2rig_core::character::Character;
+
 use crate::service::state::{Handle, RecentError};
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -68,6 +70,9 @@ pub struct CharacterModels {
     pub latest_version: Option<u32>,
     pub versions: usize,
     pub rejected: usize,
+    /// A cast's members (one model keys them all; their shots are the cast's data).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub members: Vec<String>,
     /// Why the character's latest training died, when it did (it is retried at the next
     /// publish, the next start and every night).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -86,7 +91,7 @@ pub async fn build(
     models: &ModelStore,
     shots: &Shots,
     hosts: &Hosts,
-    characters: impl Iterator<Item = &String>,
+    characters: &BTreeMap<String, Character>,
     live: Option<&Handle>,
 ) -> audio2rig_jobs::Result<StatusReport> {
     let depth = queue_depth(queue).await?;
@@ -189,6 +194,7 @@ impl CharacterModels {
             latest_version: None,
             versions: 0,
             rejected: 0,
+            members: Vec::new(),
             training_error: None,
         }
     }
@@ -197,10 +203,18 @@ impl CharacterModels {
 /// The models of every configured character (none yet included) and of any other in the store.
 async fn character_models(
     models: &ModelStore,
-    characters: impl Iterator<Item = &String>,
+    characters: &BTreeMap<String, Character>,
 ) -> audio2rig_jobs::Result<BTreeMap<String, CharacterModels>> {
     let mut per_character: BTreeMap<String, CharacterModels> = characters
-        .map(|c| (c.clone(), CharacterModels::none(c)))
+        .iter()
+        .map(|(name, c)| {
+            let members = c.cast.as_ref().map(|cast| cast.members.clone());
+            let models = CharacterModels {
+                members: members.unwrap_or_default(),
+                ..CharacterModels::none(name)
+            };
+            (name.clone(), models)
+        })
         .collect();
     for m in models.list(None).await? {
         let entry = per_character
@@ -325,7 +339,7 @@ pub async fn of_daemon(h: &Handle) -> audio2rig_jobs::Result<StatusReport> {
         &h.models,
         &h.shots,
         &h.hosts,
-        h.config.characters.keys(),
+        &h.config.characters,
         Some(h),
     )
     .await
@@ -405,21 +419,40 @@ pub fn render(r: &StatusReport) -> String {
             (Some(v), None) => format!("v{v} active"),
             (None, _) => "no active model".into(),
         };
-        let shots = r
-            .shots
-            .get(&m.character)
-            .map(|s| {
-                s.iter()
-                    .map(|(k, n)| format!("{n} {k}"))
-                    .collect::<Vec<_>>()
-                    .join(", ")
-            })
-            .unwrap_or_else(|| "no shots".into());
-        let _ = writeln!(
-            out,
-            "  {:<16} {active}; {} version(s), {} rejected; shots: {shots}",
-            m.character, m.versions, m.rejected
-        );
+        let shots_of = |character: &str| {
+            r.shots
+                .get(character)
+                .map(|s| {
+                    s.iter()
+                        .map(|(k, n)| format!("{n} {k}"))
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                })
+                .unwrap_or_else(|| "no shots".into())
+        };
+        if m.members.is_empty() {
+            let _ = writeln!(
+                out,
+                "  {:<16} {active}; {} version(s), {} rejected; shots: {}",
+                m.character,
+                m.versions,
+                m.rejected,
+                shots_of(&m.character)
+            );
+        } else {
+            // A cast: one model, and each member's shots on a line of its own.
+            let _ = writeln!(
+                out,
+                "  {:<16} cast of {}: {active}; {} version(s), {} rejected",
+                m.character,
+                m.members.join(", "),
+                m.versions,
+                m.rejected
+            );
+            for member in &m.members {
+                let _ = writeln!(out, "    {member:<14} shots: {}", shots_of(member));
+            }
+        }
         if let Some(e) = &m.training_error {
             let _ = writeln!(out, "  {:<16} training failed: {e}", "");
         }

@@ -77,10 +77,15 @@ impl ModelStore {
         };
         let tolerance = self.gate.skill_tolerance;
         let floor = active.metrics.skill - tolerance;
+        if let Some(worse) = member_regression(&candidate.metrics, active, tolerance) {
+            return Err(worse);
+        }
         if skill >= floor || !active.metrics.skill.is_finite() {
             Ok(format!(
-                "skill {skill:.4} vs active v{} {:.4} (tolerance {tolerance})",
-                active.version, active.metrics.skill
+                "skill {skill:.4} vs active v{} {:.4} (tolerance {tolerance}){}",
+                active.version,
+                active.metrics.skill,
+                members_compared(&candidate.metrics, &active.metrics)
             ))
         } else {
             Err(format!(
@@ -215,6 +220,51 @@ impl ModelStore {
     }
 }
 
+/// A cast's gate: the first member (by name) whose skill on its own held-out takes is worse than
+/// the active model's by more than the tolerance, said with both skills and the drop. A member
+/// either model has no score for is not compared (it had no held-out take); one the active model
+/// scores and the candidate scores NaN is worse.
+fn member_regression(
+    candidate: &super::ValidationMetrics,
+    active: &ModelInfo,
+    tolerance: f64,
+) -> Option<String> {
+    candidate.members.iter().find_map(|(member, &skill)| {
+        let before = *active.metrics.members.get(member)?;
+        // NaN (a diverged member) is worse too.
+        let worse = before.is_finite() && (skill.is_nan() || skill < before - tolerance);
+        worse.then(|| {
+            format!(
+                "member {member}: skill {skill:.4} is worse than active v{}'s {before:.4} by \
+                 {:.4}, more than the tolerance {tolerance}",
+                active.version,
+                before - skill
+            )
+        })
+    })
+}
+
+/// The members' skills beside the active model's, for a promotion's reason (empty for a
+/// character alone).
+fn members_compared(
+    candidate: &super::ValidationMetrics,
+    active: &super::ValidationMetrics,
+) -> String {
+    let each: Vec<String> = candidate
+        .members
+        .iter()
+        .map(|(m, s)| match active.members.get(m) {
+            Some(a) => format!("{m} {s:.4} vs {a:.4}"),
+            None => format!("{m} {s:.4}"),
+        })
+        .collect();
+    if each.is_empty() {
+        String::new()
+    } else {
+        format!("; members: {}", each.join(", "))
+    }
+}
+
 /// Makes model `id` the active one for `reason`, retiring `retired` (the active one, if any).
 async fn activate(
     conn: &mut AnyConnection,
@@ -238,4 +288,62 @@ async fn activate(
     .execute(&mut *conn)
     .await?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::models::{TrainingManifest, ValidationMetrics};
+
+    fn info(version: u32, skill: f64, members: &[(&str, f64)]) -> ModelInfo {
+        ModelInfo {
+            character: "duo".into(),
+            version,
+            parent_version: None,
+            sha256: String::new(),
+            size_bytes: 0,
+            metrics: ValidationMetrics {
+                members: members.iter().map(|(m, s)| (m.to_string(), *s)).collect(),
+                ..ValidationMetrics::skill(skill)
+            },
+            manifest: TrainingManifest::default(),
+            state: ModelState::Candidate,
+            gate_reason: None,
+            created_at: time::OffsetDateTime::UNIX_EPOCH,
+            activated_at: None,
+            pruned_at: None,
+        }
+    }
+
+    /// A cast's candidate whose mean is better but that makes one member worse is refused,
+    /// naming the member and by how much; within the tolerance it passes.
+    #[test]
+    fn a_cast_member_made_worse_refuses_the_candidate() {
+        let active = info(1, 0.50, &[("ann", 0.60), ("bob", 0.40)]);
+        let better_mean = info(2, 0.60, &[("ann", 0.90), ("bob", 0.30)]);
+        let why = member_regression(&better_mean.metrics, &active, 0.01).unwrap();
+        assert!(
+            why.contains("member bob") && why.contains("0.1000"),
+            "{why}"
+        );
+        assert!(member_regression(&better_mean.metrics, &active, 0.2).is_none());
+        let diverged = info(2, 0.60, &[("ann", f64::NAN), ("bob", 0.5)]);
+        assert!(
+            member_regression(&diverged.metrics, &active, 0.01).is_some_and(|w| w.contains("ann"))
+        );
+        // A member the active model has no score for, and a character alone: nothing compared.
+        let newcomer = info(2, 0.60, &[("cy", 0.1)]);
+        assert!(member_regression(&newcomer.metrics, &active, 0.01).is_none());
+        assert!(member_regression(&info(2, 0.1, &[]).metrics, &info(1, 0.5, &[]), 0.01).is_none());
+        assert_eq!(
+            members_compared(&better_mean.metrics, &active.metrics),
+            "; members: ann 0.9000 vs 0.6000, bob 0.3000 vs 0.4000"
+        );
+        // JSON has no NaN: a member's null reads back as NaN.
+        let read: ValidationMetrics =
+            serde_json::from_str(r#"{"skill": 0.5, "members": {"ann": null, "bob": 0.4}}"#)
+                .unwrap();
+        assert!(read.members["ann"].is_nan() && read.members["bob"] == 0.4);
+        assert!(read.other.is_empty());
+    }
 }

@@ -65,14 +65,23 @@ impl std::fmt::Display for ModelState {
     }
 }
 
-/// Validation metrics on held-out takes (docs/design.md, "Metrics"). The gate reads `skill`; the
-/// rest is kept as given.
+/// Validation metrics on held-out takes (docs/design.md, "Metrics"). The gate reads `skill`, and
+/// a cast's `members`; the rest is kept as given.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ValidationMetrics {
     /// JSON has no NaN: a diverged training's NaN is stored as null and read back as NaN, so the
     /// gate still sees (and rejects) it.
     #[serde(deserialize_with = "nan_if_null", default = "nan")]
     pub skill: f64,
+    /// A cast's model: each member's skill on its own held-out takes (a member with none is
+    /// absent). The gate refuses a candidate that makes any member worse than the tolerance,
+    /// whatever the mean does. Empty for a character alone.
+    #[serde(
+        default,
+        skip_serializing_if = "BTreeMap::is_empty",
+        deserialize_with = "nan_if_null_map"
+    )]
+    pub members: BTreeMap<String, f64>,
     #[serde(flatten)]
     pub other: BTreeMap<String, serde_json::Value>,
 }
@@ -81,9 +90,20 @@ impl ValidationMetrics {
     pub fn skill(skill: f64) -> Self {
         Self {
             skill,
+            members: BTreeMap::new(),
             other: BTreeMap::new(),
         }
     }
+}
+
+fn nan_if_null_map<'de, D: serde::Deserializer<'de>>(
+    d: D,
+) -> Result<BTreeMap<String, f64>, D::Error> {
+    let map = BTreeMap::<String, Option<f64>>::deserialize(d)?;
+    Ok(map
+        .into_iter()
+        .map(|(k, v)| (k, v.unwrap_or(f64::NAN)))
+        .collect())
 }
 
 fn nan() -> f64 {

@@ -203,18 +203,24 @@ async fn preview_inner(
             settings,
         )
     };
-    let character = match character.or_else(|| settings.character.clone()) {
+    let speaker = match character.or_else(|| settings.character.clone()) {
         Some(c) => c,
         None => guess_character(h, place.as_ref())?,
     };
-    let Some(config) = h.character(&character).cloned() else {
+    // A cast's member is keyed by the cast's model, told which member speaks.
+    let resolved = character::Resolved::of(&h.config.characters, &speaker);
+    let Some(config) = h.serving(&speaker).map(|(_, c)| c.clone()) else {
         return Err(ApiError(
             StatusCode::NOT_FOUND,
-            format!("no character {character:?} is configured"),
+            format!(
+                "no character {speaker:?} is configured (the characters and cast members are: \
+                 {})",
+                character::speakers(&h.config.characters).join(", ")
+            ),
         ));
     };
     let loaded = h
-        .model(&character, None)
+        .model(&resolved.model, None)
         .await
         .map_err(|e| ApiError(StatusCode::SERVICE_UNAVAILABLE, e.to_string()))?;
     if bytes.len() as u64 > h.config.limits.wav_max_bytes {
@@ -236,6 +242,7 @@ async fn preview_inner(
             &loaded.model,
             &InferRequest {
                 character: &config,
+                member: resolved.member(),
                 audio: &audio,
                 settings: &settings,
                 audio_sha256: &sha,
@@ -280,6 +287,7 @@ fn guess_character(h: &Handle, place: Option<&(usize, PathBuf)>) -> Result<Strin
         h.config.default_character.as_deref(),
         character::Rules::PREVIEW,
     )
+    .map(|r| r.speaker)
     .map_err(|why| match why {
         character::Unresolved::Ambiguous {
             seq,

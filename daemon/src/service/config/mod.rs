@@ -449,4 +449,67 @@ mod tests {
             .to_string();
         assert!(e.contains("characters.sam") && e.contains("fps"), "{e}");
     }
+
+    /// A cast is configured like a character, from its file or inline; a member belongs to one
+    /// model only.
+    #[test]
+    fn casts_from_a_file_or_inline_and_members_in_one_place() {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::create_dir(dir.path().join("show")).unwrap();
+        std::fs::create_dir(dir.path().join("casts")).unwrap();
+        std::fs::write(
+            dir.path().join("casts/duo.toml"),
+            "name = \"duo\"\n[cast]\nmembers = [\"ann\", \"bob\"]\n",
+        )
+        .unwrap();
+        let path = dir.path().join("daemon.toml");
+        let load =
+            |tables: &str| Config::from_toml(&format!("roots = [\"show\"]\n{tables}"), &path);
+        let c = load(
+            "default_character = \"bob\"\n[characters.duo]\nconfig = \"casts/duo.toml\"\n\
+             [characters.trio]\nfps = 30.0\n[characters.trio.cast]\nmembers = [\"cy\", \"di\"]\n",
+        )
+        .unwrap();
+        assert_eq!(
+            c.characters["duo"].cast.as_ref().unwrap().members,
+            ["ann", "bob"]
+        );
+        assert_eq!(c.characters["trio"].fps, 30.0);
+        assert!(c.characters["trio"].accepts("di"));
+        assert_eq!(c.default_character.as_deref(), Some("bob"));
+        for (tables, key, says) in [
+            (
+                "[characters.duo]\nconfig = \"casts/duo.toml\"\n[characters.ann]\n",
+                "characters.duo.cast.members",
+                "also configured as [characters.ann]",
+            ),
+            (
+                "[characters.duo]\nconfig = \"casts/duo.toml\"\n[characters.pair]\n\
+                 [characters.pair.cast]\nmembers = [\"bob\"]\n",
+                "characters.pair.cast.members",
+                "also a member of the cast \"duo\"",
+            ),
+            (
+                "[characters.duo]\n[characters.duo.cast]\nmembers = [\"duo\"]\n",
+                "characters.duo.cast.members",
+                "also configured",
+            ),
+            (
+                "default_character = \"duo\"\n[characters.duo]\nconfig = \"casts/duo.toml\"\n",
+                "default_character",
+                "give one of ann, bob",
+            ),
+            (
+                "[characters.duo]\n[characters.duo.cast]\nmembers = []\n",
+                "characters.duo",
+                "1 to",
+            ),
+        ] {
+            let e = load(tables).unwrap_err().to_string();
+            assert!(
+                e.contains(key) && e.contains(says) && e.contains("daemon.toml"),
+                "{tables}: {e}"
+            );
+        }
+    }
 }

@@ -358,15 +358,51 @@ impl Reader<'_> {
                 load_character(&name, table, &self.base).map_err(|m| self.invalid(&key, m))?;
             characters.insert(name, character);
         }
+        self.check_casts(&characters)?;
         if let Some(default) = default
-            && !characters.contains_key(default)
+            && crate::show::character::serving(&characters, default).is_none()
         {
             return Err(self.invalid(
                 "default_character",
-                format!("{default:?} is not one of the [characters]"),
+                format!(
+                    "{default:?} is not one of the [characters] (nor a member of a cast): give \
+                     one of {}",
+                    crate::show::character::speakers(&characters).join(", ")
+                ),
             ));
         }
         Ok(characters)
+    }
+
+    /// Every speaker has one model: a cast's member is no configured character and no member
+    /// of another cast (its publishes and drops would belong to two models).
+    fn check_casts(&self, characters: &BTreeMap<String, Character>) -> Result<(), ConfigError> {
+        let mut member_of: BTreeMap<&str, &str> = BTreeMap::new();
+        for (cast_name, c) in characters {
+            let Some(cast) = &c.cast else { continue };
+            let key = format!("characters.{cast_name}.cast.members");
+            for member in &cast.members {
+                if characters.contains_key(member) {
+                    return Err(self.invalid(
+                        &key,
+                        format!(
+                            "{member:?} is also configured as [characters.{member}]: a member's \
+                             publishes and drops are the cast's; remove one of the two"
+                        ),
+                    ));
+                }
+                if let Some(other) = member_of.insert(member, cast_name) {
+                    return Err(self.invalid(
+                        &key,
+                        format!(
+                            "{member:?} is also a member of the cast {other:?}: a character \
+                             belongs to one cast at most"
+                        ),
+                    ));
+                }
+            }
+        }
+        Ok(())
     }
 
     /// `[training]`.
@@ -547,7 +583,8 @@ impl Reader<'_> {
     }
 }
 
-/// `config = "file.toml"` (a character config), or the character config's keys inline.
+/// `config = "file.toml"` (a character config), or the character config's keys inline (a cast:
+/// its `[cast]` table, in the file or as `[characters.<name>.cast]`).
 fn load_character(name: &str, mut table: ::toml::Table, base: &Path) -> Result<Character, String> {
     if let Some(file) = table.remove("config") {
         let file = file

@@ -19,8 +19,8 @@ pub(super) fn unresolved_report(
     shot: &str,
     why: character::Unresolved,
 ) -> (String, String) {
-    let configured: Vec<&str> = h.config.characters.keys().map(String::as_str).collect();
-    let configured = configured.join(", ");
+    // The names a sidecar can give: a cast's members, not the cast's own name.
+    let configured = character::speakers(&h.config.characters).join(", ");
     match why {
         character::Unresolved::NamedUnconfigured(c) => (
             format!("the sidecar names the character {c:?}, which the daemon has no config for"),

@@ -5,7 +5,9 @@
 //!   and the WAV parses; a WAV that still does not parse after twice the settle time is corrupt
 //!   and gets an error file. A file that changes while it is read waits another settle time.
 //! - The character: the sidecar's `character`, else the shot's only published (configured)
-//!   character, else `default_character`; two candidates are an error file, never a guess.
+//!   character, else `default_character`; two candidates are an error file, never a guess. A
+//!   cast's member is keyed by the cast's model, told which member speaks
+//!   ([`crate::show::character`]).
 //! - The job's idempotency key is `infer:<wav sha256>:<settings sha256>:<model version>:<drop
 //!   path>`: the same WAV and settings at the same place are keyed once per model version; a
 //!   changed WAV or sidecar is keyed again. (`audio2rig_jobs::infer_key` plus the drop's path,
@@ -414,13 +416,16 @@ impl Tracker {
         };
         let name = drop_name(wav);
         let result_dir = layout.result_dir(&addr.seq, &addr.shot);
-        let character = match self.resolve_character(root, &addr.seq, &addr.shot, &read.settings) {
-            Ok(c) => c,
+        let resolved = match self.resolve_character(root, &addr.seq, &addr.shot, &read.settings) {
+            Ok(r) => r,
             Err((message, help)) => {
                 self.fail(root, wav, &message, &help).await;
                 return;
             }
         };
+        // The model is the character's, or its cast's (keyed with the member as the condition).
+        let member = resolved.member().map(str::to_string);
+        let character = resolved.model;
         let active = match h.models.active(&character).await {
             Ok(a) => a,
             Err(e) => {
@@ -456,6 +461,7 @@ impl Tracker {
                 .unwrap_or(&result_dir)
                 .to_path_buf(),
             character,
+            member,
             model_version: active.version,
             wav_sha256: read.wav_sha256,
             settings_sha256: read.settings_sha256,
@@ -472,7 +478,7 @@ impl Tracker {
         match h.queue.enqueue(job).await {
             Ok(e) if e.created => {
                 inc(&h.metrics.drops_enqueued);
-                info!(target: LOG, job = %e.id, wav = %wav.display(), character = %payload.character, model = payload.model_version, "drop enqueued");
+                info!(target: LOG, job = %e.id, wav = %wav.display(), character = %payload.character, member = payload.member.as_deref().unwrap_or(""), model = payload.model_version, "drop enqueued");
             }
             Ok(e) => self.again(e.id, wav, &payload).await,
             Err(e) => {
@@ -488,7 +494,7 @@ impl Tracker {
         seq: &str,
         shot: &str,
         settings: &Settings,
-    ) -> Result<String, (String, String)> {
+    ) -> Result<character::Resolved, (String, String)> {
         let h = &self.handle;
         let clues = character::Clues {
             named: settings.character.as_deref(),

@@ -38,7 +38,11 @@ pub struct InferPayload {
     /// The WAV's file stem: results are `<name>.keys.json`, `<name>.anim`, `<name>.error.json`.
     pub name: String,
     pub result_dir: PathBuf,
+    /// The configured character whose model keys the drop (a cast, for its members).
     pub character: String,
+    /// The cast's member who speaks (the model's condition); none for a character alone.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub member: Option<String>,
     pub model_version: u32,
     pub wav_sha256: String,
     pub settings_sha256: String,
@@ -47,6 +51,11 @@ pub struct InferPayload {
 }
 
 impl InferPayload {
+    /// Who speaks: the cast's member, else the character.
+    pub fn speaker(&self) -> &str {
+        self.member.as_deref().unwrap_or(&self.character)
+    }
+
     /// The payload with its paths as this host sees them: relative ones joined to the root,
     /// absolute ones (older payloads) as they are, both through the config's `[paths]`.
     pub fn localized(mut self, paths: &crate::show::paths::PathMap) -> Result<Self, String> {
@@ -90,6 +99,7 @@ impl Task for InferJob {
                 kind = "infer",
                 shot = %format!("{}/{}", p.seq, p.shot),
                 character = %p.character,
+                member = p.member.as_deref().unwrap_or(""),
                 wav = %p.name,
             );
             run_infer(handle, ctx, p).instrument(span).await
@@ -146,7 +156,7 @@ async fn run_infer(
                 help: help.into(),
                 retry: Retry::FixAndDropAgain,
                 wav: file_name(&p.wav),
-                character: Some(p.character.clone()),
+                character: Some(p.speaker().to_string()),
             },
         )
         .await;
@@ -181,7 +191,7 @@ pub async fn died_with_the_daemon(h: &Handle, job: &audio2rig_jobs::Job) {
                 .into(),
             retry: Retry::FixAndDropAgain,
             wav: file_name(&p.wav),
-            character: Some(p.character.clone()),
+            character: Some(p.speaker().to_string()),
         },
     )
     .await;
@@ -239,8 +249,8 @@ enum Done {
 }
 
 /// The publish a drop's key file takes its units, curve types and (for the same shot) sound
-/// offset from: the character's newest ingested publish of the drop's shot, else its newest
-/// ingested publish of any shot.
+/// offset from: the speaker's newest ingested publish of the drop's shot, else its newest
+/// ingested publish of any shot (a cast's member: the member's own publishes).
 struct Reference {
     dir: PathBuf,
     same_shot: bool,
@@ -250,14 +260,14 @@ async fn reference_publish(h: &Handle, p: &InferPayload) -> Option<Reference> {
     let shots = match h
         .shots
         .list(
-            Some(&p.character),
+            Some(p.speaker()),
             Some(audio2rig_jobs::ShotStatus::Ingested),
         )
         .await
     {
         Ok(s) => s,
         Err(e) => {
-            warn!(target: LOG, "cannot list the publishes of {}: {e}", p.character);
+            warn!(target: LOG, "cannot list the publishes of {}: {e}", p.speaker());
             return None;
         }
     };
@@ -339,6 +349,7 @@ fn infer_blocking(
         &loaded.model,
         &InferRequest {
             character,
+            member: p.member.as_deref(),
             audio: &audio,
             settings: &p.settings,
             audio_sha256: &p.wav_sha256,

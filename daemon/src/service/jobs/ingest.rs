@@ -63,7 +63,10 @@ async fn ingest(h: Handle, p: IngestPayload) -> Result<serde_json::Value, JobErr
     if shot.content_sha256 != p.content_sha256 || shot.status != ShotStatus::Seen {
         return Ok(serde_json::json!({"skipped": format!("now {}", shot.status.as_str())}));
     }
-    let character = h.character(&p.character).cloned();
+    // A cast's member is validated against the cast's config, and retrains the cast.
+    let serving = h.serving(&p.character);
+    let model = serving.map(|(m, _)| m.to_string());
+    let character = serving.map(|(_, c)| c.clone());
     // The publish as this host mounts it (the watcher that recorded it may mount it elsewhere).
     let dir = h.config.paths.to_local(&p.path);
     let roots = h.config.roots.clone();
@@ -87,9 +90,9 @@ async fn ingest(h: Handle, p: IngestPayload) -> Result<serde_json::Value, JobErr
                 .await?;
             inc(&h.metrics.shots_ingested);
             info!(target: LOG, path = %path_str, detail = detail.as_deref().unwrap_or(""), "ingested");
-            h.publish(Event::DataChanged {
-                character: p.character.clone(),
-            });
+            if let Some(character) = model {
+                h.publish(Event::DataChanged { character });
+            }
             Ok(serde_json::json!({"status": "ingested", "detail": detail}))
         }
         Err(reason) => {

@@ -1,4 +1,7 @@
-//! Training jobs: a character's payload, and its handler (train, save, gate, prune).
+//! Training jobs: a character's payload, and its handler (train, save, gate, prune). A cast is
+//! one character here: its config names its members, whose shots it trains on
+//! ([`crate::service::scheduler::dataset`]), and its gate compares each member
+//! (`ValidationMetrics::members`, docs/daemon.md "Learning").
 
 use std::collections::BTreeMap;
 use std::sync::Arc;
@@ -214,6 +217,8 @@ async fn train(h: Handle, ctx: JobContext, p: TrainPayload) -> Result<serde_json
         .filter(|s| !failed.iter().any(|(f, _)| f.id == s.id))
         .collect();
     let skill = trained.skill;
+    // A cast's gate compares these member by member; the log says them beside the mean.
+    let members = trained.member_skills.clone();
     let version = save(&h, &p, parent.as_ref(), trained, &used, started).await?;
     inc(&h.metrics.trainings);
     let result = promote(&h, &p.character, version, skill).await?;
@@ -227,6 +232,7 @@ async fn train(h: Handle, ctx: JobContext, p: TrainPayload) -> Result<serde_json
     info!(target: LOG,
         version,
         skill,
+        members = ?members,
         seconds = started.elapsed().as_secs_f64(),
         shots = used.len(),
         "trained"
@@ -324,6 +330,7 @@ async fn save(
             bundle: trained.bundle,
             metrics: ValidationMetrics {
                 skill: trained.skill,
+                members: trained.member_skills,
                 other: trained.metrics,
             },
             manifest: TrainingManifest {
