@@ -9,7 +9,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use audio2rig_core::audio::write_wav;
-use audio2rig_core::synthetic::{self, SAMPLE_RATE};
+use audio2rig_core::synthetic::{self, SAMPLE_RATE, Style};
 use audio2rig_daemon::service::client;
 use audio2rig_daemon::show::layout::{self, Layout, PublishRequest, write_publish};
 
@@ -65,7 +65,20 @@ impl Show {
         seed: u64,
         seconds: f64,
     ) -> PathBuf {
-        let s = synthetic::shot(seed, seconds, FPS, 1001, 0.0);
+        self.publish_styled(seq, shot, character, (seed, seconds), &Style::default())
+    }
+
+    /// [`Show::publish_as`], animated in `style` (a cast's members differ in theirs); `take` is
+    /// the synthetic shot's (seed, seconds).
+    pub fn publish_styled(
+        &self,
+        seq: &str,
+        shot: &str,
+        character: &str,
+        (seed, seconds): (u64, f64),
+        style: &Style,
+    ) -> PathBuf {
+        let s = synthetic::styled_shot(seed, seconds, FPS, 1001, 0.0, style);
         let anim = s.anim();
         let scratch = self.dir.path().join("scratch");
         std::fs::create_dir_all(&scratch).unwrap();

@@ -1,0 +1,120 @@
+//! A cast: one model for two characters. Publishes of both members (animated in two clearly
+//! different styles) make one training of the cast; a WAV dropped into each member's shot is
+//! keyed by that one model with the member as its condition, each in its own style.
+
+use std::time::Duration;
+
+use audio2rig_core::formats::keys;
+use audio2rig_core::synthetic::Style;
+use audio2rig_tests::daemon::{DaemonProc, Show, models, quick_config, wait_for};
+use audio2rig_tests::run_ok;
+
+/// The styles of the core's cast test (core/tests/nets_cast.rs): bob opens his jaw three times
+/// as wide as ann, keys on 2s, and widens his mouth with it.
+const ANN: Style = Style {
+    jaw: 0.5,
+    on: 1,
+    corner: 0.0,
+};
+const BOB: Style = Style {
+    jaw: 1.6,
+    on: 2,
+    corner: 0.4,
+};
+
+/// The quick config with the cast `duo` of ann and bob in place of sam, and a quiet period long
+/// enough for the four publishes to be ingested before it ends (one training, not two).
+fn cast_config() -> String {
+    quick_config("")
+        .replace(
+            "[characters.sam]\nfps = 24.0\n",
+            "[characters.duo]\nfps = 24.0\n[characters.duo.cast]\nmembers = [\"ann\", \"bob\"]\n",
+        )
+        .replace("quiet_period = \"800ms\"", "quiet_period = \"3s\"")
+}
+
+fn model_list(show: &Show) -> Vec<serde_json::Value> {
+    let db = show.database.to_str().unwrap();
+    let out = run_ok(&["models", "list", "--json", "--db", db]);
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    v.as_array().cloned().unwrap_or_default()
+}
+
+/// The peak-to-peak range of a key file's jaw keys.
+fn jaw_range(k: &keys::KeyFile) -> f64 {
+    let jaw = k
+        .channels
+        .iter()
+        .find(|c| c.name == "jaw_ctrl.translateY")
+        .expect("the jaw is keyed");
+    let (lo, hi) = jaw
+        .keys
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), key| {
+            (l.min(key.value), h.max(key.value))
+        });
+    hi - lo
+}
+
+#[test]
+fn a_cast_trains_once_on_both_members_and_keys_each_in_its_own_style() {
+    let show = Show::with_config(&cast_config());
+    for (shot, who, seed, style) in [
+        ("sh010", "ann", 1, &ANN),
+        ("sh020", "bob", 2, &BOB),
+        ("sh030", "ann", 3, &ANN),
+        ("sh040", "bob", 4, &BOB),
+    ] {
+        show.publish_styled("sq010", shot, who, (seed, 8.0), style);
+    }
+    let d = DaemonProc::start(&show.config);
+    wait_for(
+        "the cast's first model, active",
+        Duration::from_secs(300),
+        Some(&d),
+        || models(&d, "duo").0 == Some(1),
+    );
+    // Give a (wrong) second training time to appear.
+    std::thread::sleep(Duration::from_secs(4));
+    let list = model_list(&show);
+    assert_eq!(list.len(), 1, "one training for the cast: {list:#?}");
+    let v1 = &list[0];
+    assert_eq!(v1["character"], "duo");
+    assert_eq!(v1["manifest"]["shots"].as_array().unwrap().len(), 4);
+    // The gate's per-member skills: each member scored on its own held-out take.
+    let members = v1["metrics"]["members"].as_object().expect("member skills");
+    assert!(
+        members.contains_key("ann") && members.contains_key("bob"),
+        "{v1:#}"
+    );
+    let status = run_ok(&["status", "--config", show.config.to_str().unwrap()]);
+    let status = String::from_utf8_lossy(&status.stdout);
+    assert!(
+        status.contains("duo") && status.contains("cast of ann, bob"),
+        "{status}"
+    );
+
+    // The same line dropped into a shot of each member: each keyed for its member.
+    let long = Duration::from_secs(120);
+    let mut keyed = Vec::new();
+    for (shot, who) in [("sh010", "ann"), ("sh020", "bob")] {
+        show.drop_wav("sq010", shot, "line", 50, 8.0);
+        let out = show.keys_path("sq010", shot, "line");
+        wait_for(&format!("{who}'s key file"), long, Some(&d), || {
+            out.exists()
+        });
+        let k = keys::read(&out).expect("a valid key file");
+        assert_eq!(k.character, who, "the key file names who speaks");
+        assert_eq!(k.model.version, 1);
+        keyed.push(k);
+    }
+    assert_eq!(keyed[0].audio, keyed[1].audio, "the same audio");
+    let (ann, bob) = (jaw_range(&keyed[0]), jaw_range(&keyed[1]));
+    // The truth's ratio is 1.6 / 0.5 = 3.2; the tiny networks need only show the direction.
+    assert!(
+        bob > 1.3 * ann,
+        "bob's jaw range {bob:.3} against ann's {ann:.3}\n{}",
+        d.log()
+    );
+    assert_eq!(model_list(&show).len(), 1, "still one model version");
+}
