@@ -409,6 +409,37 @@ pub fn render(r: &StatusReport) -> String {
         .map(|(s, n)| format!("{s} {n}"))
         .collect();
     let _ = writeln!(out, "  all jobs: {}", totals.join(", "));
+    render_models(&mut out, r);
+    if !r.waiting_drops.is_empty() {
+        let _ = writeln!(
+            out,
+            "\ndrops waiting for a model: {}",
+            r.waiting_drops.len()
+        );
+        for w in r.waiting_drops.iter().take(10) {
+            let _ = writeln!(out, "  {} ({})", w.wav, w.character);
+        }
+    }
+    let _ = writeln!(out, "\nlast errors");
+    if r.last_errors.is_empty() {
+        let _ = writeln!(out, "  none");
+    }
+    for e in r.last_errors.iter().take(10) {
+        let _ = writeln!(
+            out,
+            "  {} {}{}: {}",
+            e.at,
+            e.what,
+            e.path.as_ref().map(|p| format!(" {p}")).unwrap_or_default(),
+            e.message
+        );
+    }
+    out
+}
+
+/// The models section of [`render`]: a line per character, a cast with a line per member.
+fn render_models(out: &mut String, r: &StatusReport) {
+    use std::fmt::Write as _;
     let _ = writeln!(out, "\nmodels");
     if r.models.is_empty() {
         let _ = writeln!(out, "  (no characters)");
@@ -457,29 +488,4 @@ pub fn render(r: &StatusReport) -> String {
             let _ = writeln!(out, "  {:<16} training failed: {e}", "");
         }
     }
-    if !r.waiting_drops.is_empty() {
-        let _ = writeln!(
-            out,
-            "\ndrops waiting for a model: {}",
-            r.waiting_drops.len()
-        );
-        for w in r.waiting_drops.iter().take(10) {
-            let _ = writeln!(out, "  {} ({})", w.wav, w.character);
-        }
-    }
-    let _ = writeln!(out, "\nlast errors");
-    if r.last_errors.is_empty() {
-        let _ = writeln!(out, "  none");
-    }
-    for e in r.last_errors.iter().take(10) {
-        let _ = writeln!(
-            out,
-            "  {} {}{}: {}",
-            e.at,
-            e.what,
-            e.path.as_ref().map(|p| format!(" {p}")).unwrap_or_default(),
-            e.message
-        );
-    }
-    out
 }

@@ -207,18 +207,7 @@ async fn preview_inner(
         Some(c) => c,
         None => guess_character(h, place.as_ref())?,
     };
-    // A cast's member is keyed by the cast's model, told which member speaks.
-    let resolved = character::Resolved::of(&h.config.characters, &speaker);
-    let Some(config) = h.serving(&speaker).map(|(_, c)| c.clone()) else {
-        return Err(ApiError(
-            StatusCode::NOT_FOUND,
-            format!(
-                "no character {speaker:?} is configured (the characters and cast members are: \
-                 {})",
-                character::speakers(&h.config.characters).join(", ")
-            ),
-        ));
-    };
+    let (resolved, config) = serving(h, &speaker)?;
     let loaded = h
         .model(&resolved.model, None)
         .await
@@ -259,6 +248,26 @@ async fn preview_inner(
     .await
     .map_err(|e| ApiError(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()))??;
     Ok(([(header::CONTENT_TYPE, "application/json")], keys).into_response())
+}
+
+/// The model that keys `speaker` and its character's config (a cast's member is keyed by the
+/// cast's model, told which member speaks); 404 for a name no config serves.
+fn serving(
+    h: &Handle,
+    speaker: &str,
+) -> Result<(character::Resolved, audio2rig_core::character::Character), ApiError> {
+    let Some((_, config)) = h.serving(speaker) else {
+        return Err(ApiError(
+            StatusCode::NOT_FOUND,
+            format!(
+                "no character {speaker:?} is configured (the characters and cast members are: \
+                 {})",
+                character::speakers(&h.config.characters).join(", ")
+            ),
+        ));
+    };
+    let resolved = character::Resolved::of(&h.config.characters, speaker);
+    Ok((resolved, config.clone()))
 }
 
 /// The character of a WAV (inside a shot, when `place` is): the shared resolver's
