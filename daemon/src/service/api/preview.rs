@@ -203,18 +203,13 @@ async fn preview_inner(
             settings,
         )
     };
-    let character = match character.or_else(|| settings.character.clone()) {
+    let speaker = match character.or_else(|| settings.character.clone()) {
         Some(c) => c,
         None => guess_character(h, place.as_ref())?,
     };
-    let Some(config) = h.character(&character).cloned() else {
-        return Err(ApiError(
-            StatusCode::NOT_FOUND,
-            format!("no character {character:?} is configured"),
-        ));
-    };
+    let (resolved, config) = serving(h, &speaker)?;
     let loaded = h
-        .model(&character, None)
+        .model(&resolved.model, None)
         .await
         .map_err(|e| ApiError(StatusCode::SERVICE_UNAVAILABLE, e.to_string()))?;
     if bytes.len() as u64 > h.config.limits.wav_max_bytes {
@@ -236,6 +231,7 @@ async fn preview_inner(
             &loaded.model,
             &InferRequest {
                 character: &config,
+                member: resolved.member(),
                 audio: &audio,
                 settings: &settings,
                 audio_sha256: &sha,
@@ -252,6 +248,26 @@ async fn preview_inner(
     .await
     .map_err(|e| ApiError(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()))??;
     Ok(([(header::CONTENT_TYPE, "application/json")], keys).into_response())
+}
+
+/// The model that keys `speaker` and its character's config (a cast's member is keyed by the
+/// cast's model, told which member speaks); 404 for a name no config serves.
+fn serving(
+    h: &Handle,
+    speaker: &str,
+) -> Result<(character::Resolved, audio2rig_core::character::Character), ApiError> {
+    let Some((_, config)) = h.serving(speaker) else {
+        return Err(ApiError(
+            StatusCode::NOT_FOUND,
+            format!(
+                "no character {speaker:?} is configured (the characters and cast members are: \
+                 {})",
+                character::speakers(&h.config.characters).join(", ")
+            ),
+        ));
+    };
+    let resolved = character::Resolved::of(&h.config.characters, speaker);
+    Ok((resolved, config.clone()))
 }
 
 /// The character of a WAV (inside a shot, when `place` is): the shared resolver's
@@ -280,6 +296,7 @@ fn guess_character(h: &Handle, place: Option<&(usize, PathBuf)>) -> Result<Strin
         h.config.default_character.as_deref(),
         character::Rules::PREVIEW,
     )
+    .map(|r| r.speaker)
     .map_err(|why| match why {
         character::Unresolved::Ambiguous {
             seq,
