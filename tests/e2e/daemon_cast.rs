@@ -93,6 +93,16 @@ fn a_cast_trains_once_on_both_members_and_keys_each_in_its_own_style() {
         status.contains("duo") && status.contains("cast of ann, bob"),
         "{status}"
     );
+    // Two 8 s shots each: too little, said per member and for the cast, with the figures.
+    for who in ["ann", "bob"] {
+        let line = format!("warning: {who}: 2 shot(s) with audio, fewer than 3");
+        assert!(status.contains(&line), "{line:?} in {status}");
+    }
+    assert!(
+        status.contains("warning: duo: 0.5 minutes of audio"),
+        "{status}"
+    );
+    assert!(!status.contains("warning: duo: 4 shot(s)"), "{status}");
 
     // The same line dropped into a shot of each member: each keyed for its member.
     let long = Duration::from_secs(120);

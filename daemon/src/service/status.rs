@@ -10,6 +10,7 @@ use serde::{Deserialize, Serialize};
 
 use audio2rig_core::character::Character;
 
+use crate::service::jobs::train::TrainedOn;
 use crate::service::state::{Handle, RecentError};
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -77,6 +78,10 @@ pub struct CharacterModels {
     /// publish, the next start and every night).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub training_error: Option<String>,
+    /// What the newest model's data was too little for (shots, minutes of audio, channels that
+    /// move in too few shots; docs/character.md).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub data_warnings: Vec<String>,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -196,6 +201,7 @@ impl CharacterModels {
             rejected: 0,
             members: Vec::new(),
             training_error: None,
+            data_warnings: Vec::new(),
         }
     }
 }
@@ -221,6 +227,9 @@ async fn character_models(
             .entry(m.character.clone())
             .or_insert_with(|| CharacterModels::none(&m.character));
         entry.versions += 1;
+        if entry.latest_version.is_none_or(|v| m.version > v) {
+            entry.data_warnings = TrainedOn::data_warnings_of(&m.manifest);
+        }
         entry.latest_version = Some(entry.latest_version.unwrap_or(0).max(m.version));
         match m.state {
             ModelState::Active => {
@@ -486,6 +495,9 @@ fn render_models(out: &mut String, r: &StatusReport) {
         }
         if let Some(e) = &m.training_error {
             let _ = writeln!(out, "  {:<16} training failed: {e}", "");
+        }
+        for w in &m.data_warnings {
+            let _ = writeln!(out, "  {:<16} warning: {w}", "");
         }
     }
 }

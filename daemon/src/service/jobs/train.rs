@@ -7,6 +7,7 @@ use std::collections::BTreeMap;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
+use audio2rig_core::coverage::{Coverage, coverage};
 use audio2rig_jobs::{
     GateOutcome, JobContext, JobError, JobKind, ModelBundle, NewModel, Shot, ShotRef, ShotStatus,
     Task, TrainingManifest, ValidationMetrics,
@@ -50,6 +51,10 @@ pub struct TrainedOn {
     /// [`engine::ENGINE`].
     pub engine: String,
     pub training_seconds: f64,
+    /// What the data was too little for ([`audio2rig_core::coverage`]): `status` shows the
+    /// newest model's.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub data_warnings: Vec<String>,
 }
 
 impl TrainedOn {
@@ -69,6 +74,15 @@ impl TrainedOn {
             .other
             .get("data_hash")
             .and_then(|v| String::deserialize(v).ok())
+    }
+
+    /// The data warnings a manifest records.
+    pub fn data_warnings_of(manifest: &TrainingManifest) -> Vec<String> {
+        manifest
+            .other
+            .get("data_warnings")
+            .and_then(|v| Vec::<String>::deserialize(v).ok())
+            .unwrap_or_default()
     }
 
     /// The mode a manifest records.
@@ -196,7 +210,8 @@ async fn train(h: Handle, ctx: JobContext, p: TrainPayload) -> Result<serde_json
     }
     let parent = parent_model(&h, &p).await;
     let started = std::time::Instant::now();
-    let (trained, failed) = run_training(&h, &ctx, character, &shots, parent.as_ref()).await?;
+    let (trained, failed, warnings) =
+        run_training(&h, &ctx, character, &shots, parent.as_ref()).await?;
     for (shot, reason) in &failed {
         let _ = h
             .shots
@@ -219,7 +234,7 @@ async fn train(h: Handle, ctx: JobContext, p: TrainPayload) -> Result<serde_json
     let skill = trained.skill;
     // A cast's gate compares these member by member; the log says them beside the mean.
     let members = trained.member_skills.clone();
-    let version = save(&h, &p, parent.as_ref(), trained, &used, started).await?;
+    let version = save(&h, &p, parent.as_ref(), (trained, warnings), &used, started).await?;
     inc(&h.metrics.trainings);
     let result = promote(&h, &p.character, version, skill).await?;
     if let Err(e) = h
@@ -256,15 +271,23 @@ async fn parent_model(h: &Handle, p: &TrainPayload) -> Option<ModelBundle> {
     }
 }
 
+/// What a training task gives back: the trained model (or why not), the shots whose takes could
+/// not be read (and why), and what the data was too little for.
+type Training = (
+    engine::Result<engine::Trained>,
+    Vec<(Shot, String)>,
+    Vec<String>,
+);
+
 /// The takes read and the networks trained off the async workers; stopped at the next check
-/// when the job is cancelled (shutdown). Also the shots whose takes could not be read, and why.
+/// when the job is cancelled (shutdown).
 async fn run_training(
     h: &Handle,
     ctx: &JobContext,
     character: audio2rig_core::character::Character,
     shots: &[Shot],
     parent: Option<&ModelBundle>,
-) -> Result<(engine::Result<engine::Trained>, Vec<(Shot, String)>), JobError> {
+) -> Result<Training, JobError> {
     let cancel = Arc::new(AtomicBool::new(false));
     let work = {
         let cancel = cancel.clone();
@@ -277,6 +300,14 @@ async fn run_training(
         let paths = h.config.paths.clone();
         super::blocking("training task", move || {
             let (takes, publish_sha256, failed) = load_takes(&roots, &paths, &shots);
+            // Too little data trains anyway (a first model beats none), but says so.
+            let warnings: Vec<String> = coverage(&character, &takes)
+                .iter()
+                .flat_map(Coverage::warnings)
+                .collect();
+            for w in &warnings {
+                warn!(target: LOG, character = %character.name, "too little data: {w}");
+            }
             let trained = engine::train(&TrainRequest {
                 character: &character,
                 takes: &takes,
@@ -287,7 +318,7 @@ async fn run_training(
                 steps,
                 cancel: &cancel,
             });
-            (trained, failed)
+            (trained, failed, warnings)
         })
     };
     tokio::select! {
@@ -306,7 +337,7 @@ async fn save(
     h: &Handle,
     p: &TrainPayload,
     parent: Option<&ModelBundle>,
-    trained: engine::Trained,
+    (trained, data_warnings): (engine::Trained, Vec<String>),
     used: &[&Shot],
     started: std::time::Instant,
 ) -> Result<u32, JobError> {
@@ -319,6 +350,7 @@ async fn save(
         },
         engine: engine::ENGINE.into(),
         training_seconds: started.elapsed().as_secs_f64(),
+        data_warnings,
     }
     .to_other()
     .map_err(|e| JobError::permanent(format!("cannot record the training: {e}")))?;
