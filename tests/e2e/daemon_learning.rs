@@ -3,7 +3,7 @@
 
 use std::time::Duration;
 
-use audio2rig_tests::daemon::{DaemonProc, Show, models, wait_for};
+use audio2rig_tests::daemon::{DaemonProc, Show, models, quick_config, wait_for};
 use audio2rig_tests::run_ok;
 
 fn model_list(show: &Show) -> Vec<serde_json::Value> {
@@ -29,7 +29,12 @@ fn manifest_paths(model: &serde_json::Value) -> Vec<String> {
 
 #[test]
 fn publishes_train_a_model_retrain_once_and_a_new_version_replaces_the_old() {
-    let show = Show::new();
+    // A quiet period that three publishes in a row fit in on a loaded machine (each writes a
+    // WAV and an anim; with the quick config's 800 ms a busy host let one retrain start between
+    // them, and the test saw three versions).
+    let show = Show::with_config(
+        &quick_config("").replace("quiet_period = \"800ms\"", "quiet_period = \"3s\""),
+    );
     show.publish("sq010", "sh010", 1, 6.0);
     show.publish("sq010", "sh020", 2, 6.0);
     let d = DaemonProc::start(&show.config);
