@@ -19,27 +19,10 @@ use audio2rig_core::infer::{InferOptions, Model};
 use audio2rig_core::metrics::{Scores, mean_scores};
 use audio2rig_core::nets::testing::styled_take;
 use audio2rig_core::nets::{Silent, TrainConfig, TrainInput, train};
-use audio2rig_core::synthetic::Style;
+use audio2rig_core::synthetic::{ANN, BOB, Style};
 use tch::Device;
 
-const MEMBERS: [(&str, Style); 2] = [
-    (
-        "ann",
-        Style {
-            jaw: 0.5,
-            on: 1,
-            corner: 0.0,
-        },
-    ),
-    (
-        "bob",
-        Style {
-            jaw: 1.6,
-            on: 2,
-            corner: 0.4,
-        },
-    ),
-];
+const MEMBERS: [(&str, Style); 2] = [ANN, BOB];
 
 struct Args {
     seeds: Vec<u64>,

@@ -128,6 +128,26 @@ impl Default for Style {
     }
 }
 
+/// The two members of the SYNTHETIC cast of the tests and the cast benchmark: ann opens her jaw
+/// half as far as [`Style::default`], on 1s; bob 1.6 times as far, on 2s, and widens his mouth
+/// with it.
+pub const ANN: (&str, Style) = (
+    "ann",
+    Style {
+        jaw: 0.5,
+        on: 1,
+        corner: 0.0,
+    },
+);
+pub const BOB: (&str, Style) = (
+    "bob",
+    Style {
+        jaw: 1.6,
+        on: 2,
+        corner: 0.4,
+    },
+);
+
 /// Makes a shot of `seconds` of synthetic "speech" with its animation at `fps`. `sadness` in 0..1
 /// lowers the brows and shrinks the mouth, so that emotion conditioning has something to learn.
 pub fn shot(seed: u64, seconds: f64, fps: f64, start_frame: i64, sadness: f64) -> Shot {

@@ -10,19 +10,8 @@ use audio2rig_core::dataset::Take;
 use audio2rig_core::infer::{InferOptions, Model};
 use audio2rig_core::nets::testing::styled_take;
 use audio2rig_core::nets::{Bundle, Silent, TrainConfig, TrainInput, train};
-use audio2rig_core::synthetic::Style;
+use audio2rig_core::synthetic::{ANN, BOB, Style};
 use tch::Device;
-
-const ANN: Style = Style {
-    jaw: 0.5,
-    on: 1,
-    corner: 0.0,
-};
-const BOB: Style = Style {
-    jaw: 1.6,
-    on: 2,
-    corner: 0.4,
-};
 
 fn cast() -> Character {
     let mut c = Character::new("duo", 24.0);
@@ -38,10 +27,10 @@ fn takes() -> Vec<Take> {
     let take =
         |seed, who: &str, style| styled_take(seed, 8.0, (24.0, 1001), 0.0, (who, style)).unwrap();
     let mut takes = vec![
-        take(1, "ann", &ANN),
-        take(2, "bob", &BOB),
-        take(3, "ann", &ANN),
-        take(4, "bob", &BOB),
+        take(1, "ann", &ANN.1),
+        take(2, "bob", &BOB.1),
+        take(3, "ann", &ANN.1),
+        take(4, "bob", &BOB.1),
     ];
     for t in takes.iter_mut().filter(|t| t.character == "ann") {
         let i = t.channel_index("tongue_ctrl.up").unwrap();

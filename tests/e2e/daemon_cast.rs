@@ -5,22 +5,9 @@
 use std::time::Duration;
 
 use audio2rig_core::formats::keys;
-use audio2rig_core::synthetic::Style;
+use audio2rig_core::synthetic::{ANN, BOB};
 use audio2rig_tests::daemon::{DaemonProc, Show, models, quick_config, wait_for};
 use audio2rig_tests::run_ok;
-
-/// The styles of the core's cast test (core/tests/nets_cast.rs): bob opens his jaw three times
-/// as wide as ann, keys on 2s, and widens his mouth with it.
-const ANN: Style = Style {
-    jaw: 0.5,
-    on: 1,
-    corner: 0.0,
-};
-const BOB: Style = Style {
-    jaw: 1.6,
-    on: 2,
-    corner: 0.4,
-};
 
 /// The quick config with the cast `duo` of ann and bob in place of sam, and a quiet period long
 /// enough for the four publishes to be ingested before it ends (one training, not two).
@@ -60,10 +47,10 @@ fn jaw_range(k: &keys::KeyFile) -> f64 {
 fn a_cast_trains_once_on_both_members_and_keys_each_in_its_own_style() {
     let show = Show::with_config(&cast_config());
     for (shot, who, seed, style) in [
-        ("sh010", "ann", 1, &ANN),
-        ("sh020", "bob", 2, &BOB),
-        ("sh030", "ann", 3, &ANN),
-        ("sh040", "bob", 4, &BOB),
+        ("sh010", "ann", 1, &ANN.1),
+        ("sh020", "bob", 2, &BOB.1),
+        ("sh030", "ann", 3, &ANN.1),
+        ("sh040", "bob", 4, &BOB.1),
     ] {
         show.publish_styled("sq010", shot, who, (seed, 8.0), style);
     }
