@@ -6,7 +6,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::character::Character;
-use crate::dataset::{STILL_RANGE, Take};
+use crate::dataset::{STILL_RANGE, Take, value_range};
 
 /// Fewer shots with audio than this: the AudioNets' held-out scores rest on one or two takes,
 /// and each member trains on what is left (at least two are needed to train at all).
@@ -99,11 +99,7 @@ fn channel_coverage(character: &Character, part: &str, takes: &[&Take]) -> Vec<C
             if character.part_of(name).is_none_or(|p| p.name != part) {
                 continue;
             }
-            let (lo, hi) = values
-                .iter()
-                .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &v| {
-                    (l.min(v), h.max(v))
-                });
+            let (lo, hi) = value_range(values);
             let moves = usize::from(hi - lo >= SHOT_RANGE);
             match seen.iter_mut().find(|c| &c.0 == name) {
                 Some(c) => (c.1, c.2, c.3) = (c.1.min(lo), c.2.max(hi), c.3 + moves),

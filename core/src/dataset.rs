@@ -125,17 +125,22 @@ pub fn channel_means(takes: &[Take]) -> BTreeMap<String, f64> {
 /// drift by 5e-5: solver noise, not animation).
 pub const STILL_RANGE: f64 = 1e-3;
 
+/// The lowest and highest of `values` (infinities for none).
+pub fn value_range(values: &[f64]) -> (f64, f64) {
+    values
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &v| {
+            (lo.min(v), hi.max(v))
+        })
+}
+
 /// Channels that move anywhere in the takes (the others are dropped: nothing to learn), in the
 /// order of their first appearance.
 pub fn moving_channels(takes: &[Take]) -> Vec<String> {
     let mut range: Vec<(String, f64, f64)> = Vec::new();
     for take in takes {
         for (name, values) in take.channels.iter().zip(&take.values) {
-            let (lo, hi) = values
-                .iter()
-                .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &v| {
-                    (lo.min(v), hi.max(v))
-                });
+            let (lo, hi) = value_range(values);
             match range.iter_mut().find(|(n, _, _)| n == name) {
                 Some(r) => {
                     r.1 = r.1.min(lo);
