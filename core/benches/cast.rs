@@ -4,9 +4,10 @@
 //! model that does not know who speaks, and the cast's model conditioned on the member. Then the
 //! one-shot case: bob with a single shot of his own, in the cast or alone.
 //!
-//! `cargo bench -p audio2rig-core --bench cast [-- --seeds 1,2 --takes 3 --seconds 15]`. Prints a
-//! table per member: key-file skill, corr, key_f1, and the style statistics amplitude_ratio and
-//! key_count_ratio (1 is the member's own truth). Synthetic figures: they say the cast keeps
+//! `cargo bench -p audio2rig-core --bench cast [-- --seeds 1,2 --takes 3 --seconds 15]`, with
+//! `--one-shot` for that case alone (no cross-validation), `--no-own` to skip the per-member
+//! models, `--member-head` to train with `audio.member_head`. Prints a table per member: key-file skill, corr, key_f1, and the style statistics
+//! amplitude_ratio, amplitude_error and key_count_ratio (docs/design.md, "Metrics"). Synthetic figures: they say the cast keeps
 //! styles apart, nothing about real animation.
 
 use std::collections::BTreeMap;
@@ -14,7 +15,7 @@ use std::collections::BTreeMap;
 use audio2rig_core::character::{Cast, Character};
 use audio2rig_core::cv::{self, CvOptions, MODEL};
 use audio2rig_core::dataset::Take;
-use audio2rig_core::eval::{BaselineSet, Judge, baselines};
+use audio2rig_core::eval::{BaselineSet, Judge, baselines, ridge_split};
 use audio2rig_core::infer::{InferOptions, Model};
 use audio2rig_core::metrics::{Scores, mean_scores};
 use audio2rig_core::nets::testing::styled_take;
@@ -28,6 +29,12 @@ struct Args {
     seeds: Vec<u64>,
     takes: usize,
     seconds: f64,
+    /// The one-shot case alone (skips the three cross-validations).
+    one_shot: bool,
+    /// Skips the per-member models' cross-validation (the shared and the cast's remain).
+    no_own: bool,
+    /// The config every model trains with (`--member-head`: `audio.member_head` on).
+    config: TrainConfig,
 }
 
 fn args() -> Args {
@@ -35,6 +42,9 @@ fn args() -> Args {
         seeds: vec![1],
         takes: 3,
         seconds: 15.0,
+        one_shot: argv_has("--one-shot"),
+        no_own: argv_has("--no-own"),
+        config: TrainConfig::default(),
     };
     let argv: Vec<String> = std::env::args().collect();
     for w in argv.windows(2) {
@@ -45,7 +55,12 @@ fn args() -> Args {
             _ => {}
         }
     }
+    a.config.audio.member_head = argv_has("--member-head");
     a
+}
+
+fn argv_has(flag: &str) -> bool {
+    std::env::args().any(|a| a == flag)
 }
 
 fn cast(condition: bool) -> Character {
@@ -87,12 +102,12 @@ fn per_member(report: &cv::CvReport) -> BTreeMap<String, Scores> {
     by.into_iter().map(|(m, s)| (m, mean_scores(&s))).collect()
 }
 
-fn cross_validate(character: &Character, takes: &[Take], seeds: &[u64]) -> cv::CvReport {
+fn cross_validate(character: &Character, takes: &[Take], a: &Args) -> cv::CvReport {
     let opts = CvOptions {
         character,
         takes,
-        config: TrainConfig::default(),
-        seeds: seeds.to_vec(),
+        config: a.config.clone(),
+        seeds: a.seeds.clone(),
         model: true,
         gru: None,
         folds: Vec::new(),
@@ -104,8 +119,9 @@ fn cross_validate(character: &Character, takes: &[Take], seeds: &[u64]) -> cv::C
 
 fn row(label: &str, s: &Scores) -> String {
     format!(
-        "  {label:<26} skill {:.3}  corr {:.3}  key_f1 {:.3}  amplitude {:.2}  key_ratio {:.2}",
-        s.skill, s.corr, s.key_f1, s.amplitude_ratio, s.key_count_ratio
+        "  {label:<28} skill {:.3}  corr {:.3}  key_f1 {:.3}  amplitude {:.2} (error {:.2})  \
+         key_ratio {:.2}",
+        s.skill, s.corr, s.key_f1, s.amplitude_ratio, s.amplitude_error, s.key_count_ratio
     )
 }
 
@@ -119,44 +135,83 @@ fn main() {
         a.seconds,
         a.seeds
     );
+    if a.one_shot {
+        return one_shot(&all, &a);
+    }
     let mut alone = BTreeMap::new();
-    for (who, _) in MEMBERS {
+    for &(who, _) in MEMBERS.iter().filter(|_| !a.no_own) {
         let own: Vec<Take> = all.iter().filter(|t| t.character == who).cloned().collect();
-        let report = cross_validate(&Character::new(who, 24.0), &own, &a.seeds);
+        let report = cross_validate(&Character::new(who, 24.0), &own, &a);
         alone.extend(per_member(&report));
     }
-    let shared = per_member(&cross_validate(&cast(false), &all, &a.seeds));
-    let conditioned = per_member(&cross_validate(&cast(true), &all, &a.seeds));
+    let shared = per_member(&cross_validate(&cast(false), &all, &a));
+    let conditioned = per_member(&cross_validate(&cast(true), &all, &a));
     for (who, _) in MEMBERS {
         println!("{who}:");
-        println!("{}", row("own model", &alone[who]));
+        if let Some(own) = alone.get(who) {
+            println!("{}", row("own model", own));
+        }
         println!("{}", row("shared, no condition", &shared[who]));
         println!("{}", row("cast, conditioned", &conditioned[who]));
     }
-    one_shot(&all, &a.seeds);
+    one_shot(&all, &a);
 }
 
-/// Bob with one shot of his own (his first) beside all of ann's, keyed on his other takes; alone,
-/// one shot trains no networks (each AudioNet holds a take out), so ridge on it stands in.
-fn one_shot(all: &[Take], seeds: &[u64]) {
+/// Bob with one shot of his own (his first) beside all of ann's, keyed on his other takes; and
+/// alone: his own model trained on the one shot (cut into pieces that its AudioNets hold out in
+/// turn), and ridge fit on it (its penalty chosen on the shot's second half).
+fn one_shot(all: &[Take], a: &Args) {
     let bob: Vec<&Take> = all.iter().filter(|t| t.character == "bob").collect();
-    let mut train_takes: Vec<Take> = all
+    let own = vec![bob[0].clone()];
+    let mut with_ann: Vec<Take> = all
         .iter()
         .filter(|t| t.character == "ann")
         .cloned()
         .collect();
-    train_takes.push(bob[0].clone());
-    let (mut cast_scores, mut ridge_scores) = (Vec::new(), Vec::new());
-    for &seed in seeds {
-        let character = cast(true);
+    with_ann.push(bob[0].clone());
+    let tests = &bob[1..];
+    let in_cast = keyed(&cast(true), &with_ann, tests, a);
+    let alone = keyed(&Character::new("bob", 24.0), &own, tests, a);
+    let character = cast(true);
+    let ridge: Vec<Scores> = tests
+        .iter()
+        .map(|test| {
+            let judge = Judge::new(&own, test, &character).expect("judge");
+            let (fit, validation) = ridge_split(own.clone(), None).expect("ridge split");
+            let (candidates, _) =
+                baselines(&fit, &validation, &judge, &BaselineSet::default()).expect("ridge");
+            let ridge = candidates
+                .iter()
+                .find(|c| c.name == "ridge")
+                .expect("ridge");
+            judge.score(ridge).overall
+        })
+        .collect();
+    println!(
+        "bob with one shot of his own, keyed on his {} others:",
+        tests.len()
+    );
+    println!("{}", row("cast (ann's takes + 1)", &mean_scores(&in_cast)));
+    println!(
+        "{}",
+        row("alone: own model on the shot", &mean_scores(&alone))
+    );
+    println!("{}", row("alone: ridge on the shot", &mean_scores(&ridge)));
+}
+
+/// The key-file scores on each of `tests` (keyed as bob), of a model of `character` trained on
+/// `train_takes` with each seed.
+fn keyed(character: &Character, train_takes: &[Take], tests: &[&Take], a: &Args) -> Vec<Scores> {
+    let mut scores = Vec::new();
+    for &seed in &a.seeds {
         let config = TrainConfig {
             seed,
-            ..TrainConfig::default()
+            ..a.config.clone()
         };
         let bundle = train(
             &TrainInput {
-                character: &character,
-                takes: &train_takes,
+                character,
+                takes: train_takes,
                 publish_sha256: Vec::new(),
                 validation: None,
                 config,
@@ -167,14 +222,15 @@ fn one_shot(all: &[Take], seeds: &[u64]) {
         )
         .expect("training");
         let model = Model::new(&bundle, Device::Cpu).expect("model");
-        for test in &bob[1..] {
-            let judge = Judge::new(&train_takes, test, &character).expect("judge");
+        let who = character.cast.as_ref().map(|_| "bob".to_string());
+        for test in tests {
+            let judge = Judge::new(train_takes, test, character).expect("judge");
             let keys = model
                 .infer(
                     &test.audio,
                     &InferOptions {
                         start_frame: test.audio_start_frame.round() as i64,
-                        character: Some("bob".into()),
+                        character: who.clone(),
                         ..InferOptions::default()
                     },
                 )
@@ -183,32 +239,8 @@ fn one_shot(all: &[Take], seeds: &[u64]) {
                 name: MODEL.into(),
                 channels: keys.into_iter().map(|c| (c.name, c.keys)).collect(),
             };
-            cast_scores.push(judge.score(&candidate).overall);
+            scores.push(judge.score(&candidate).overall);
         }
     }
-    let character = cast(true);
-    for test in &bob[1..] {
-        let own = [bob[0].clone()];
-        let judge = Judge::new(&own, test, &character).expect("judge");
-        // Ridge picks its penalty on a validation take: the one shot itself (in-sample).
-        let (candidates, _) =
-            baselines(&own, bob[0], &judge, &BaselineSet::default()).expect("ridge");
-        let ridge = candidates
-            .iter()
-            .find(|c| c.name == "ridge")
-            .expect("ridge");
-        ridge_scores.push(judge.score(ridge).overall);
-    }
-    println!(
-        "bob with one shot of his own, keyed on his {} others:",
-        bob.len() - 1
-    );
-    println!(
-        "{}",
-        row("cast (ann's takes + 1)", &mean_scores(&cast_scores))
-    );
-    println!(
-        "{}",
-        row("alone: ridge on the shot", &mean_scores(&ridge_scores))
-    );
+    scores
 }

@@ -16,7 +16,7 @@ use tch::Device;
 use crate::baseline::GruConfig;
 use crate::character::Character;
 use crate::dataset::Take;
-use crate::eval::{BaselineSet, Candidate, Judge, baselines, gru_candidate};
+use crate::eval::{BaselineSet, Candidate, Judge, baselines, gru_candidate, ridge_split};
 use crate::infer::{InferOptions, Keying, Model};
 use crate::metrics::Scores;
 use crate::nets::{self, Progress, TrainConfig, TrainInput};
@@ -135,9 +135,9 @@ fn held_out(opts: &CvOptions) -> Result<Vec<usize>> {
                     .any(|f| opts.takes[i].name.contains(f.as_str()))
         })
         .collect();
-    if with_audio.len() < 3 {
+    if with_audio.len() < 2 {
         return Err(Error::Invalid(format!(
-            "cross-validation needs at least three takes with audio (two train, one is held out), \
+            "cross-validation needs at least two takes with audio (one trains, one is held out), \
              got {}",
             with_audio.len()
         )));
@@ -221,9 +221,9 @@ impl Runs<'_, '_> {
         if let Some(r) = self.done(&test.name, RIDGE, None) {
             self.runs.push(r);
         } else {
-            let (rest, validation) = fold.audio_train.split_at(fold.audio_train.len() - 1);
+            let (rest, validation) = ridge_split(fold.audio_train.clone(), None)?;
             let (candidates, _) =
-                baselines(rest, &validation[0], &fold.judge, &BaselineSet::default())?;
+                baselines(&rest, &validation, &fold.judge, &BaselineSet::default())?;
             if let Some(ridge) = candidates.iter().find(|c| c.name == RIDGE) {
                 self.keep(score_run(&fold.judge, ridge, &test.name, None, None));
             }

@@ -89,6 +89,45 @@ impl Take {
         (self.start_frame as f64 - self.audio_start_frame) / self.fps
     }
 
+    /// The take cut into `pieces` consecutive takes of (nearly) equal length, each with its
+    /// frames, truth keys and the audio under them, named `NAME [i/n]`. A character's single
+    /// shot is cut so that what holds a take out (the AudioNets, ridge's penalty) has one to
+    /// hold out (docs/networks.md, "One shot").
+    pub fn cut(&self, pieces: usize) -> Vec<Take> {
+        let (frames, pieces) = (self.frame_count(), pieces.max(1));
+        let per_second = f64::from(crate::audio::TARGET_RATE);
+        let sample_at = |frame: f64| {
+            let s = ((frame - self.audio_start_frame) / self.fps * per_second).round();
+            (s.max(0.0) as usize).min(self.audio.len())
+        };
+        (0..pieces)
+            .map(|p| {
+                let (lo, hi) = (p * frames / pieces, (p + 1) * frames / pieces);
+                let start = self.start_frame + lo as i64;
+                let (first, last) = (start as f64, (self.start_frame + hi as i64) as f64);
+                let (a, b) = (sample_at(first), sample_at(last));
+                Take {
+                    name: format!("{} [{}/{pieces}]", self.name, p + 1),
+                    character: self.character.clone(),
+                    fps: self.fps,
+                    start_frame: start,
+                    channels: self.channels.clone(),
+                    values: self.values.iter().map(|v| v[lo..hi].to_vec()).collect(),
+                    keys: (self.keys.iter())
+                        .map(|k| {
+                            let inside = |k: &&Key| k.frame >= first && k.frame < last;
+                            k.iter().filter(inside).copied().collect()
+                        })
+                        .collect(),
+                    animator_keys: self.animator_keys,
+                    audio: self.audio[a..b].to_vec(),
+                    audio_start_frame: self.audio_start_frame + a as f64 / per_second * self.fps,
+                    emotion: self.emotion.clone(),
+                }
+            })
+            .collect()
+    }
+
     /// The log-mel spectrogram of the take's audio.
     pub fn log_mel(&self) -> Result<LogMel> {
         Ok(MelExtractor::new(&MelConfig::default())?.compute(&self.audio))
@@ -155,4 +194,46 @@ pub fn moving_channels(takes: &[Take]) -> Vec<String> {
         .filter(|(_, lo, hi)| hi - lo > STILL_RANGE)
         .map(|(n, _, _)| n)
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::nets::testing::synthetic_take;
+
+    #[test]
+    fn a_cut_take_keeps_its_frames_keys_and_audio_in_place() {
+        // The audio starts half a second before the animation.
+        let take = synthetic_take(1, 5.0, 24.0, 1001, 0.0).unwrap();
+        let mut take = take;
+        take.audio_start_frame = 989.0;
+        let pieces = take.cut(3);
+        assert_eq!(pieces.len(), 3);
+        assert_eq!(
+            pieces.iter().map(|p| p.frame_count()).sum::<usize>(),
+            take.frame_count()
+        );
+        let mut frame = 0;
+        for (i, p) in pieces.iter().enumerate() {
+            assert_eq!(p.name, format!("{} [{}/3]", take.name, i + 1));
+            assert_eq!(p.start_frame, take.start_frame + frame as i64);
+            for (c, values) in p.values.iter().enumerate() {
+                assert_eq!(values[..], take.values[c][frame..frame + values.len()]);
+                let (first, last) = (
+                    p.start_frame as f64,
+                    (p.start_frame + values.len() as i64) as f64,
+                );
+                assert!(p.keys[c].iter().all(|k| k.frame >= first && k.frame < last));
+            }
+            // The same sound sits under the same frame.
+            let at = |t: &super::Take, f: f64| {
+                let s = ((f - t.audio_start_frame) / t.fps * 16_000.0).round() as usize;
+                t.audio[s]
+            };
+            let mid = p.start_frame as f64 + 10.0;
+            assert_eq!(at(p, mid), at(&take, mid));
+            frame += p.frame_count();
+        }
+        let keys = |t: &[super::Take]| t.iter().map(|p| p.keys[0].len()).sum::<usize>();
+        assert_eq!(keys(&pieces), take.keys[0].len());
+    }
 }

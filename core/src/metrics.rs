@@ -43,6 +43,11 @@ pub struct Scores {
     /// members differ in how far they move). Scores from before read NaN.
     #[serde(default = "nan", deserialize_with = "number_or_nan")]
     pub amplitude_ratio: f64,
+    /// The mean, over the same channels, of `|ln(std(p) / std(t))|` (the ratio floored at
+    /// [`AMPLITUDE_FLOOR`]): 0 where every channel moves as far as its truth. Unlike the mean
+    /// ratio, a channel that moves too much cannot hide one that moves too little.
+    #[serde(default = "nan", deserialize_with = "number_or_nan")]
+    pub amplitude_error: f64,
     #[serde(default)]
     pub channels: usize,
     #[serde(default)]
@@ -60,6 +65,9 @@ fn number_or_nan<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
 /// Channels stiller than this on the held-out take are left out of `corr` (their correlation is
 /// mostly noise).
 pub const CORR_MIN_STD: f64 = 0.02;
+/// `amplitude_error` floors each channel's amplitude ratio here, so that a still prediction of a
+/// moving channel counts as a large miss (ln 100 = 4.6), not an infinite one.
+pub const AMPLITUDE_FLOOR: f64 = 0.01;
 /// Two keys match when they are at most this many frames apart.
 pub const KEY_MATCH_FRAMES: f64 = 2.0;
 
@@ -138,6 +146,14 @@ pub fn score(truth: &[Series], pred: &[Series], train_mean: &[f64]) -> Scores {
         } else {
             mean(&amplitudes)
         },
+        amplitude_error: if amplitudes.is_empty() {
+            f64::NAN
+        } else {
+            let errors: Vec<f64> = (amplitudes.iter())
+                .map(|a| a.max(AMPLITUDE_FLOOR).ln().abs())
+                .collect();
+            mean(&errors)
+        },
         channels: truth.len(),
         frames: truth.first().map_or(0, |t| t.values.len()),
     }
@@ -162,6 +178,7 @@ pub fn mean_scores(scores: &[Scores]) -> Scores {
         key_count_ratio: m(|s| s.key_count_ratio),
         key_f1: m(|s| s.key_f1),
         amplitude_ratio: m(|s| s.amplitude_ratio),
+        amplitude_error: m(|s| s.amplitude_error),
         channels: scores.iter().map(|s| s.channels).max().unwrap_or(0),
         frames: scores.iter().map(|s| s.frames).sum(),
     }
@@ -244,6 +261,7 @@ mod tests {
             key_count_ratio: 1.0,
             key_f1: 0.5,
             amplitude_ratio: 0.8,
+            amplitude_error: 0.3,
             channels: 3,
             frames: 10,
         };
@@ -253,11 +271,13 @@ mod tests {
         assert!(back.corr.is_nan() && back.jitter_ratio.is_nan());
         assert_eq!((back.skill, back.key_f1, back.channels), (0.25, 0.5, 3));
         assert_eq!(back.amplitude_ratio, 0.8);
-        // Scores written before the amplitude ratio existed read it as NaN.
-        let old = text.replace(",\"amplitude_ratio\":0.8", "");
+        // Scores written before the amplitude statistics existed read them as NaN.
+        let old = text
+            .replace(",\"amplitude_ratio\":0.8", "")
+            .replace(",\"amplitude_error\":0.3", "");
         assert!(!old.contains("amplitude"), "{old}");
         let back: Scores = serde_json::from_str(&old).unwrap();
-        assert!(back.amplitude_ratio.is_nan());
+        assert!(back.amplitude_ratio.is_nan() && back.amplitude_error.is_nan());
     }
 
     fn series(values: &[f64], keys: &[f64]) -> Series {
@@ -302,6 +322,28 @@ mod tests {
         assert!((s.key_count_ratio - 0.5).abs() < 1e-12);
         // Pearson of (0,1,0,1) and (0,.5,.5,1): cov 0.25/4... = 1/sqrt(2).
         assert!((s.corr - 0.5f64.sqrt()).abs() < 1e-12);
+    }
+
+    #[test]
+    fn amplitude_error_counts_too_much_and_too_little_alike() {
+        let truth = [
+            series(&[0.0, 1.0, 0.0, 1.0], &[]),
+            series(&[0.0, 1.0, 0.0, 1.0], &[]),
+        ];
+        // One channel moves twice as far, the other half as far: the mean ratio is 1.25 (and
+        // close to 1 for less lopsided pairs); the error is ln 2 on each.
+        let pred = [
+            series(&[0.0, 2.0, 0.0, 2.0], &[]),
+            series(&[0.0, 0.5, 0.0, 0.5], &[]),
+        ];
+        let s = score(&truth, &pred, &[0.5, 0.5]);
+        assert!((s.amplitude_ratio - 1.25).abs() < 1e-12);
+        assert!((s.amplitude_error - 2f64.ln()).abs() < 1e-12);
+        assert!(score(&truth, &truth, &[0.5, 0.5]).amplitude_error.abs() < 1e-12);
+        // A still prediction is floored, not infinite.
+        let still = [series(&[0.5; 4], &[]), series(&[0.5; 4], &[])];
+        let e = score(&truth, &still, &[0.5, 0.5]).amplitude_error;
+        assert!((e - 100f64.ln()).abs() < 1e-12, "{e}");
     }
 
     #[test]

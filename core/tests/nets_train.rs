@@ -275,3 +275,35 @@ fn training_stops_when_its_progress_asks() {
         "{err}"
     );
 }
+
+#[test]
+fn a_lone_take_is_cut_so_that_each_audionet_holds_a_piece_out() {
+    // 12 s at 24 fps: 288 frames, cut into two pieces of 144 (tiny chunks are 48 frames).
+    let takes = [synthetic_take(1, 12.0, 24.0, 1001, 0.0).unwrap()];
+    let character = character();
+    let bundle = train(&input(&character, &takes), &mut Silent).unwrap();
+    let h = &bundle.header;
+    // The manifest names the publish, not its pieces.
+    assert_eq!(h.manifest.len(), 1);
+    assert_eq!(h.manifest[0].name, takes[0].name);
+    assert_eq!(h.manifest[0].frames, 288);
+    assert!(h.manifest[0].validation);
+    let mouth = h.parts.iter().find(|p| p.name == "mouth").unwrap();
+    assert!(
+        mouth.metrics.validation_take.contains(" [1/2]")
+            && mouth.metrics.validation_take.contains(" [2/2]"),
+        "{}",
+        mouth.metrics.validation_take
+    );
+    assert!(
+        mouth
+            .metrics
+            .keys
+            .as_ref()
+            .is_some_and(|k| k.skill.is_finite())
+    );
+    // Too short for two pieces: refused, with the length it needs.
+    let short = [synthetic_take(2, 3.0, 24.0, 1001, 0.0).unwrap()];
+    let e = train(&input(&character, &short), &mut Silent).unwrap_err();
+    assert!(e.to_string().contains("at least 96 frames"), "{e}");
+}

@@ -230,6 +230,33 @@ fn eval_scores_a_key_file_beside_the_baselines() {
     assert!((skill("perfect.keys.json") - 1.0).abs() < 1e-9);
     assert!(skill("mean pose").abs() < 0.05);
     assert!(skill("ridge") > 0.3, "ridge skill {}", skill("ridge"));
+    // One training publish: ridge fits its first half and chooses the penalty on the second.
+    let one = [
+        "eval",
+        "--json",
+        "--test",
+        test.to_str().unwrap(),
+        "--train",
+        &train[0],
+    ];
+    let report: serde_json::Value = serde_json::from_slice(&run_ok(&one).stdout).unwrap();
+    let trained_on: Vec<&str> = (report["train"].as_array().unwrap().iter())
+        .map(|t| t.as_str().unwrap())
+        .collect();
+    assert!(
+        trained_on.len() == 2
+            && trained_on.iter().all(|t| t.contains("sh010/"))
+            && trained_on[1].ends_with(" [2/2]"),
+        "{trained_on:?}"
+    );
+    let ridge = report["candidates"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|c| c["name"] == "ridge");
+    let ridge = ridge.unwrap()["overall"]["skill"].as_f64().unwrap();
+    eprintln!("ridge on one training publish: skill {ridge}");
+    assert!(ridge > 0.1, "ridge on one publish: skill {ridge}");
 }
 
 fn write_truth_as_keys(truth: &anim::Anim, path: &Path) {

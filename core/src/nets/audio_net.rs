@@ -17,12 +17,45 @@ pub struct AudioOut {
     /// `direct` output).
     pub residual: Option<Tensor>,
     pub output: AudioOutput,
+    /// A conditioned cast's gain and offset per member and channel on the direct head (see
+    /// [`MemberHead`]).
+    pub member: Option<MemberHead>,
+}
+
+/// `audio.member_head`: the direct head's values of member m are `r * (1 + gain[m]) + bias[m]`,
+/// both `[members, channels]` and zero at the start, so that a member's amplitude and rest pose
+/// need not reach the shared head through the decoder alone.
+#[derive(Debug)]
+pub struct MemberHead {
+    gain: Tensor,
+    bias: Tensor,
+}
+
+impl MemberHead {
+    fn shallow_clone(&self) -> Self {
+        MemberHead {
+            gain: self.gain.shallow_clone(),
+            bias: self.bias.shallow_clone(),
+        }
+    }
+
+    /// `r` `[.., channels]` under condition `c`, whose last columns are the member's one-hot.
+    fn apply(&self, r: &Tensor, c: &Tensor) -> Tensor {
+        let members = self.gain.size()[0];
+        let width = *c.size().last().expect("a condition has columns");
+        let m = c.narrow(-1, width - members, members);
+        r * (m.matmul(&self.gain) + 1.0) + m.matmul(&self.bias)
+    }
 }
 
 impl AudioOut {
     /// The part's normalised values under condition `c` (see [`AudioOutput`]).
     pub fn values(&self, cvae: &Cvae, c: &Tensor) -> Tensor {
-        match (self.output, &self.residual) {
+        let residual = match (&self.residual, &self.member) {
+            (Some(r), Some(head)) => Some(head.apply(r, c)),
+            (r, _) => r.as_ref().map(Tensor::shallow_clone),
+        };
+        match (self.output, &residual) {
             (AudioOutput::Direct, Some(r)) => {
                 if f64::try_from(c.abs().max()).is_ok_and(|m| m == 0.0) {
                     r.shallow_clone()
@@ -48,12 +81,19 @@ pub struct AudioNet {
     hidden: nn::Linear,
     out: nn::Linear,
     residual: Option<nn::Linear>,
+    member: Option<MemberHead>,
     output: AudioOutput,
     dropout: f64,
 }
 
 impl AudioNet {
-    pub fn new(p: &nn::Path, bands: i64, latent: i64, channels: i64, cfg: &AudioNetConfig) -> Self {
+    /// `members`: the conditioned cast's member columns at the end of the condition (0: none).
+    pub fn new(
+        p: &nn::Path,
+        (bands, latent, channels): (i64, i64, i64),
+        members: i64,
+        cfg: &AudioNetConfig,
+    ) -> Self {
         let encoder = Encoder::new(&(p / "encoder"), bands, 0, &cfg.encoder);
         let hidden = nn::linear(
             p / "hidden",
@@ -75,11 +115,16 @@ impl AudioNet {
                 },
             )
         });
+        let member = (cfg.member_head && members > 0 && residual.is_some()).then(|| MemberHead {
+            gain: p.zeros("member_gain", &[members, channels]),
+            bias: p.zeros("member_bias", &[members, channels]),
+        });
         AudioNet {
             encoder,
             hidden,
             out,
             residual,
+            member,
             output: cfg.output,
             dropout: cfg.encoder.dropout,
         }
@@ -97,6 +142,7 @@ impl AudioNet {
             latent: h.apply(&self.out),
             residual: self.residual.as_ref().map(|r| h.apply(r)),
             output: self.output,
+            member: self.member.as_ref().map(MemberHead::shallow_clone),
         }
     }
 
@@ -116,6 +162,7 @@ impl AudioNet {
             latent: y.narrow(1, 0, latent_dim),
             residual: (width > latent_dim).then(|| y.narrow(1, latent_dim, width - latent_dim)),
             output: self.output,
+            member: self.member.as_ref().map(MemberHead::shallow_clone),
         }
     }
 }
@@ -130,11 +177,11 @@ pub struct AudioEnsemble {
 impl AudioEnsemble {
     /// `members` AudioNets under one variable store: at its root for one (the layout of bundles
     /// from before ensembles), under `m0`, `m1`, ... otherwise.
-    pub fn new(p: &nn::Path, bands: i64, latent: i64, channels: i64, cfg: &AudioNetConfig) -> Self {
+    pub fn new(p: &nn::Path, sizes: (i64, i64, i64), cast: i64, cfg: &AudioNetConfig) -> Self {
         let members = match cfg.members.max(1) {
-            1 => vec![AudioNet::new(p, bands, latent, channels, cfg)],
+            1 => vec![AudioNet::new(p, sizes, cast, cfg)],
             n => (0..n)
-                .map(|k| AudioNet::new(&(p / format!("m{k}")), bands, latent, channels, cfg))
+                .map(|k| AudioNet::new(&(p / format!("m{k}")), sizes, cast, cfg))
                 .collect(),
         };
         AudioEnsemble { members }
@@ -230,7 +277,7 @@ mod tests {
         let mut cfg = TrainConfig::tiny().audio;
         cfg.members = 3;
         let vs = nn::VarStore::new(Device::Cpu);
-        let ensemble = AudioEnsemble::new(&vs.root(), 80, 4, 6, &cfg);
+        let ensemble = AudioEnsemble::new(&vs.root(), (80, 4, 6), 0, &cfg);
         // Long enough for several windows, and for more than one batch of them.
         let frames = (data::INFER_BATCH + 3) * data::INFER_CHUNK;
         let features = Tensor::randn([(frames * 4) as i64, 80], (Kind::Float, Device::Cpu));

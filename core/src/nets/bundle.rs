@@ -276,9 +276,8 @@ impl PartNets {
         let audio_vs = nn::VarStore::new(device);
         let audio = AudioEnsemble::new(
             &audio_vs.root(),
-            bands as i64,
-            config.cvae.latent,
-            channels as i64,
+            (bands as i64, config.cvae.latent, channels as i64),
+            members,
             &config.audio,
         );
         let keys_vs = nn::VarStore::new(device);

@@ -352,6 +352,11 @@ pub struct AudioNetConfig {
     /// How AudioNet's outputs make the values (bundles from before read `decoded`).
     #[serde(default)]
     pub output: AudioOutput,
+    /// A conditioned cast: a gain and an offset per member and channel on the head straight
+    /// onto the values (`residual`, `direct`), so that a member's amplitude need not come from
+    /// the decoder's difference alone. Bundles from before read false.
+    #[serde(default)]
+    pub member_head: bool,
     /// A channel whose curve correlates with the truth by at most this, in the mean over the
     /// members' held-out takes where the truth moves, does not follow the audio: it holds the emotion-conditioned mean pose, with few
     /// keys. (Correlation, not skill: a channel the audio drives but whose held-out amplitude is
@@ -409,6 +414,7 @@ impl Default for AudioNetConfig {
             },
             members: 3,
             output: AudioOutput::Direct,
+            member_head: false,
             fallback_corr: 0.1,
             calibrate: false,
         }

@@ -5,7 +5,9 @@ use std::path::{Path, PathBuf};
 
 use audio2rig_core::character::Character;
 use audio2rig_core::dataset::Take;
-use audio2rig_core::eval::{BaselineSet, Candidate, CandidateReport, Judge, baselines};
+use audio2rig_core::eval::{
+    BaselineSet, Candidate, CandidateReport, Judge, baselines, ridge_split,
+};
 use audio2rig_core::formats::keys;
 use audio2rig_core::metrics::Scores;
 use audio2rig_core::{Error, Result};
@@ -22,7 +24,8 @@ pub struct EvalArgs {
     /// The held-out publish (a version folder, or a folder with one publish under it).
     #[arg(long)]
     pub test: PathBuf,
-    /// The training take that chooses ridge's penalty (a substring of its name; default: the last).
+    /// The training take that chooses ridge's penalty (a substring of its name; default: the
+    /// last; a lone training take is cut in two and its second half chooses).
     #[arg(long)]
     pub validation: Option<String>,
     /// Key files (audio2rig-keys) to score.
@@ -88,7 +91,8 @@ pub struct EvalOptions {
     pub train: Vec<PathBuf>,
     /// The publish to hold out (a version folder or a folder with exactly one publish under it).
     pub test: PathBuf,
-    /// Which training take chooses ridge's penalty; default: the last one.
+    /// Which training take chooses ridge's penalty; default: the last one (the second half of a
+    /// lone one).
     pub validation: Option<String>,
     /// Key files to score.
     pub predictions: Vec<PathBuf>,
@@ -119,22 +123,16 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
         &opts.test,
     )?;
     train.retain(|t| t.name != test.name);
-    if train.len() < 2 {
+    if train.is_empty() {
         return Err(Error::Invalid(
-            "eval needs at least two training publishes (one of them chooses ridge's penalty)"
-                .into(),
+            "eval needs a training publish besides the held-out one".into(),
         ));
     }
-    let val_index = match &opts.validation {
-        Some(name) => train
-            .iter()
-            .position(|t| t.name.contains(name.as_str()))
-            .ok_or_else(|| {
-                Error::Invalid(format!("--validation {name}: no training publish matches"))
-            })?,
-        None => train.len() - 1,
-    };
-    let validation = train.remove(val_index);
+    let (train, validation) =
+        ridge_split(train, opts.validation.as_deref()).map_err(|e| match e {
+            Error::Invalid(m) => Error::Invalid(format!("--validation {m}")),
+            e => e,
+        })?;
     let character = match &opts.character {
         Some(path) => Character::read(path)?,
         None => Character::new("default", test.fps),

@@ -162,12 +162,6 @@ pub fn train(req: &TrainRequest<'_>) -> Result<Trained> {
             "no take with audio to learn from".into(),
         ));
     };
-    if req.takes.len() < 2 {
-        return Err(EngineError::Invalid(format!(
-            "training needs at least two takes (one validates), got {}",
-            req.takes.len()
-        )));
-    }
     let config = train_config(req.effort, req.steps);
     let device = req.device.resolve()?;
     let mut metrics = BTreeMap::new();
@@ -578,9 +572,11 @@ mod tests {
     }
 
     #[test]
-    fn one_take_is_not_enough() {
+    fn one_short_take_is_not_enough() {
+        use audio2rig_core::nets::testing::synthetic_take;
         let character = Character::new("sam", 24.0);
-        let takes = &takes()[..1];
+        // 72 frames: too short to cut into two training chunks of 48 (a longer lone take is cut).
+        let takes = &[synthetic_take(1, 3.0, 24.0, 1001, 0.0).unwrap()];
         let shas = vec!["0".repeat(64)];
         let cancel = AtomicBool::new(false);
         let e = train(&request(&character, takes, &shas, &cancel))

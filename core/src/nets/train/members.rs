@@ -92,9 +92,8 @@ impl MemberNets {
         };
         let audio = AudioNet::new(
             &root,
-            ctx.bands as i64,
-            cfg.cvae.latent,
-            channels,
+            (ctx.bands as i64, cfg.cvae.latent, channels),
+            ctx.character.conditioned_members().len() as i64,
             &cfg.audio,
         );
         vs.copy(&nets.audio_vs)?;

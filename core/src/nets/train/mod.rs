@@ -92,16 +92,97 @@ pub struct TrainInput<'a> {
 
 /// Trains every part of the character and returns the bundle.
 pub fn train(input: &TrainInput, progress: &mut dyn Progress) -> Result<Bundle> {
-    let started = Instant::now();
-    let config = &input.config;
-    config
+    input
+        .config
         .validate()
         .map_err(|e| Error::Invalid(format!("training config: {e}")))?;
+    let cuts = lone_shots(input);
+    if cuts.is_empty() {
+        return train_takes(input, progress);
+    }
+    // `origin[j]`: the input take that training take j comes from.
+    let (mut takes, mut origin) = (Vec::new(), Vec::new());
+    for (i, take) in input.takes.iter().enumerate() {
+        match cuts.iter().find(|&&(c, _)| c == i) {
+            Some(&(_, pieces)) => {
+                progress.message(&format!(
+                    "{} is {}'s only take with audio: cut into {pieces} pieces, each AudioNet \
+                     holds one out",
+                    take.name,
+                    if take.character.is_empty() {
+                        "the character"
+                    } else {
+                        &take.character
+                    },
+                ));
+                takes.extend(take.cut(pieces));
+                origin.extend(std::iter::repeat_n(i, pieces));
+            }
+            None => {
+                takes.push(take.clone());
+                origin.push(i);
+            }
+        }
+    }
+    let cut = TrainInput {
+        character: input.character,
+        takes: &takes,
+        publish_sha256: (origin.iter())
+            .map(|&i| input.publish_sha256.get(i).cloned().unwrap_or_default())
+            .collect(),
+        validation: input
+            .validation
+            .and_then(|v| origin.iter().rposition(|&i| i == v)),
+        config: input.config.clone(),
+        parent: input.parent,
+        device: input.device,
+    };
+    let mut bundle = train_takes(&cut, progress)?;
+    // The manifest names the publishes, not the pieces: a take is held out where a piece was.
+    let held: Vec<usize> = (bundle.header.manifest.iter().zip(&origin))
+        .filter(|(e, _)| e.validation)
+        .map(|(_, &i)| i)
+        .collect();
+    bundle.header.manifest = manifest(input, &held);
+    bundle.header.id = bundle.compute_id()?;
+    Ok(bundle)
+}
+
+/// The takes to cut and into how many pieces: a character's (a cast member's) only take with
+/// audio, where it is long enough for two pieces of a training chunk each.
+fn lone_shots(input: &TrainInput) -> Vec<(usize, usize)> {
+    let config = &input.config;
+    let chunk = config.audio.chunk.max(config.keys.chunk);
+    let takes = input.takes;
+    let heard = |c: &str| {
+        (takes.iter())
+            .filter(|t| t.character == c && !t.audio.is_empty())
+            .count()
+    };
+    (0..takes.len())
+        .filter(|&i| !takes[i].audio.is_empty() && heard(&takes[i].character) == 1)
+        .map(|i| {
+            (
+                i,
+                (takes[i].frame_count() / chunk).min(config.audio.members.max(2)),
+            )
+        })
+        .filter(|&(_, pieces)| pieces >= 2)
+        .collect()
+}
+
+fn train_takes(input: &TrainInput, progress: &mut dyn Progress) -> Result<Bundle> {
+    let started = Instant::now();
+    let config = &input.config;
     let takes = input.takes;
     if takes.len() < 2 {
+        let chunk = config.audio.chunk.max(config.keys.chunk);
         return Err(Error::Invalid(format!(
-            "training needs at least two takes (each AudioNet holds one out), got {}",
-            takes.len()
+            "training needs at least two takes, or one with audio of at least {} frames (it is \
+             cut in two: each AudioNet holds a piece out); got {} take(s), {} frames",
+            2 * chunk,
+            takes.len(),
+            takes.iter().map(Take::frame_count).sum::<usize>()
         )));
     }
     let fps = takes[0].fps;
@@ -276,18 +357,7 @@ fn assemble(
     trained: Trained,
 ) -> Result<Bundle> {
     let (config, takes) = (&input.config, input.takes);
-    let manifest = takes
-        .iter()
-        .enumerate()
-        .map(|(i, t)| ManifestEntry {
-            name: t.name.clone(),
-            publish_sha256: input.publish_sha256.get(i).cloned().unwrap_or_default(),
-            frames: t.frame_count(),
-            emotion: t.emotion.clone(),
-            validation: holdouts.contains(&i),
-            character: t.character.clone(),
-        })
-        .collect();
+    let manifest = manifest(input, holdouts);
     let mut bundle = Bundle {
         header: BundleHeader {
             format: FORMAT.into(),
@@ -312,6 +382,20 @@ fn assemble(
     };
     bundle.header.id = bundle.compute_id()?;
     Ok(bundle)
+}
+
+/// What the bundle was trained on: each take, marked where an AudioNet held it out.
+fn manifest(input: &TrainInput, holdouts: &[usize]) -> Vec<ManifestEntry> {
+    (input.takes.iter().enumerate())
+        .map(|(i, t)| ManifestEntry {
+            name: t.name.clone(),
+            publish_sha256: input.publish_sha256.get(i).cloned().unwrap_or_default(),
+            frames: t.frame_count(),
+            emotion: t.emotion.clone(),
+            validation: holdouts.contains(&i),
+            character: t.character.clone(),
+        })
+        .collect()
 }
 
 /// Audio features once per take (`None` for a take without audio), normalised with the
