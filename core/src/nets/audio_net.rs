@@ -272,6 +272,25 @@ mod tests {
     use crate::nets::TrainConfig;
 
     #[test]
+    fn the_member_head_scales_and_shifts_each_members_values_only() {
+        let opts = (Kind::Float, Device::Cpu);
+        let head = MemberHead {
+            // Two members, two channels: member 0 moves channel 0 twice as far, member 1 shifts
+            // channel 1 by 0.5.
+            gain: Tensor::from_slice(&[1.0f32, 0.0, 0.0, 0.0]).view([2, 2]),
+            bias: Tensor::from_slice(&[0.0f32, 0.0, 0.0, 0.5]).view([2, 2]),
+        };
+        let r = Tensor::from_slice(&[0.3f32, -0.2]).view([1, 2]);
+        // The condition: one emotion weight, then the member's one-hot.
+        let cond = |row: [f32; 3]| Tensor::from_slice(&row).view([1, 3]).to_kind(opts.0);
+        let at = |c: &Tensor| Vec::<f32>::try_from(head.apply(&r, c).view([-1])).unwrap();
+        assert_eq!(at(&cond([0.7, 1.0, 0.0])), [0.6, -0.2]);
+        assert_eq!(at(&cond([0.7, 0.0, 1.0])), [0.3, 0.3]);
+        // Member columns at zero (the emotion probe): the shared head as it is.
+        assert_eq!(at(&cond([0.7, 0.0, 0.0])), [0.3, -0.2]);
+    }
+
+    #[test]
     fn members_on_threads_give_what_they_give_one_after_the_other() {
         tch::manual_seed(5);
         let mut cfg = TrainConfig::tiny().audio;
