@@ -5,8 +5,8 @@
 //! one-shot case: bob with a single shot of his own, in the cast or alone.
 //!
 //! `cargo bench -p audio2rig-core --bench cast [-- --seeds 1,2 --takes 3 --seconds 15]`, with
-//! `--one-shot` for that case alone (no cross-validation), `--no-own` to skip the per-member
-//! models, `--member-head` to train with `audio.member_head`. Prints a table per member: key-file skill, corr, key_f1, and the style statistics
+//! `--one-shot` for that case alone (no cross-validation), `--no-own` and `--no-shared` to skip
+//! the per-member models and the shared one, `--member-head` to train with `audio.member_head`. Prints a table per member: key-file skill, corr, key_f1, and the style statistics
 //! amplitude_ratio, amplitude_error and key_count_ratio (docs/design.md, "Metrics"). Synthetic figures: they say the cast keeps
 //! styles apart, nothing about real animation.
 
@@ -31,8 +31,9 @@ struct Args {
     seconds: f64,
     /// The one-shot case alone (skips the three cross-validations).
     one_shot: bool,
-    /// Skips the per-member models' cross-validation (the shared and the cast's remain).
+    /// Skip the per-member models' cross-validation, the shared model's.
     no_own: bool,
+    no_shared: bool,
     /// The config every model trains with (`--member-head`: `audio.member_head` on).
     config: TrainConfig,
 }
@@ -44,6 +45,7 @@ fn args() -> Args {
         seconds: 15.0,
         one_shot: argv_has("--one-shot"),
         no_own: argv_has("--no-own"),
+        no_shared: argv_has("--no-shared"),
         config: TrainConfig::default(),
     };
     let argv: Vec<String> = std::env::args().collect();
@@ -144,14 +146,19 @@ fn main() {
         let report = cross_validate(&Character::new(who, 24.0), &own, &a);
         alone.extend(per_member(&report));
     }
-    let shared = per_member(&cross_validate(&cast(false), &all, &a));
+    let shared = match a.no_shared {
+        true => BTreeMap::new(),
+        false => per_member(&cross_validate(&cast(false), &all, &a)),
+    };
     let conditioned = per_member(&cross_validate(&cast(true), &all, &a));
     for (who, _) in MEMBERS {
         println!("{who}:");
         if let Some(own) = alone.get(who) {
             println!("{}", row("own model", own));
         }
-        println!("{}", row("shared, no condition", &shared[who]));
+        if let Some(shared) = shared.get(who) {
+            println!("{}", row("shared, no condition", shared));
+        }
         println!("{}", row("cast, conditioned", &conditioned[who]));
     }
     one_shot(&all, &a);
