@@ -354,7 +354,8 @@ pub struct AudioNetConfig {
     pub output: AudioOutput,
     /// A conditioned cast: a gain and an offset per member and channel on the head straight
     /// onto the values (`residual`, `direct`), so that a member's amplitude need not come from
-    /// the decoder's difference alone. Bundles from before read false.
+    /// the decoder's difference alone (docs/experiments.md, "Casts": a member with one shot).
+    /// Bundles from before read false.
     #[serde(default)]
     pub member_head: bool,
     /// A channel whose curve correlates with the truth by at most this, in the mean over the
@@ -414,7 +415,7 @@ impl Default for AudioNetConfig {
             },
             members: 3,
             output: AudioOutput::Direct,
-            member_head: false,
+            member_head: true,
             fallback_corr: 0.1,
             calibrate: false,
         }
@@ -557,6 +558,15 @@ mod tests {
         old.as_object_mut().unwrap().remove("curve_input");
         let read: KeyNetConfig = serde_json::from_value(old).unwrap();
         assert!(!read.curve_input);
+    }
+
+    #[test]
+    fn casts_get_the_member_head_by_default_but_not_in_bundles_from_before() {
+        assert!(AudioNetConfig::default().member_head);
+        let mut old = serde_json::to_value(AudioNetConfig::default()).unwrap();
+        old.as_object_mut().unwrap().remove("member_head");
+        let read: AudioNetConfig = serde_json::from_value(old).unwrap();
+        assert!(!read.member_head);
     }
 
     #[test]
