@@ -17,7 +17,7 @@ fn micro() {
     println!("threads {}", tch::get_num_threads());
     let cfg = TrainConfig::default();
     let vs = nn::VarStore::new(Device::Cpu);
-    let net = AudioNet::new(&vs.root(), 80, 32, 25, &cfg.audio);
+    let net = AudioNet::new(&vs.root(), (80, 32, 25), 0, &cfg.audio);
     let mut opt = nn::Adam::default().build(&vs, 1e-3).unwrap();
     let x = Tensor::randn([16, 96 * 4, 80], (Kind::Float, Device::Cpu));
     let drops = dropout::generator(1);
