@@ -231,21 +231,18 @@ impl Default for BaselineSet {
 /// `named`, or the last. A lone take is cut in two, its second half choosing (a character's
 /// first shot: docs/networks.md, "One shot").
 pub fn ridge_split(mut train: Vec<Take>, named: Option<&str>) -> Result<(Vec<Take>, Take)> {
-    let at = match (train.len(), named) {
-        (0, _) => return Err(Error::Invalid("ridge needs a training take".into())),
-        (1, None) => {
-            let mut halves = train[0].cut(2);
-            let second = halves.remove(1);
-            return Ok((halves, second));
-        }
-        (n, None) => n - 1,
-        (_, Some(name)) => train
+    let at = match named {
+        Some(name) => train
             .iter()
             .position(|t| t.name.contains(name))
             .ok_or_else(|| Error::Invalid(format!("{name}: no training take matches")))?,
+        None => (train.len().checked_sub(1))
+            .ok_or_else(|| Error::Invalid("ridge needs a training take".into()))?,
     };
     if train.len() == 1 {
-        return ridge_split(train, None);
+        let mut halves = train[0].cut(2);
+        let second = halves.remove(1);
+        return Ok((halves, second));
     }
     let validation = train.remove(at);
     Ok((train, validation))
