@@ -2,10 +2,10 @@
 //! slopes per part -> sparse keys through the artist's controls ([`crate::controls`]).
 //!
 //! Keys land where KeyNet puts them (its strongest peaks; per channel as many as the reduction
-//! rule puts on the decoded curve, times the key density), take their values from the decoded curve and their slopes
-//! from KeyNet or from the decoded curve (whichever rebuilt the decoded curve better on the
-//! validation take, recorded in the bundle), so that the Hermite curve through them follows the
-//! decoded animation.
+//! rule puts on the decoded curve at the animators' key rate times the key density), take
+//! their values from the decoded curve and their slopes from KeyNet or from the decoded curve
+//! (whichever rebuilt the decoded curve better on the validation take, recorded in the bundle),
+//! so that the Hermite curve through them follows the decoded animation.
 
 use tch::{Device, Kind, Tensor};
 
@@ -14,6 +14,7 @@ use crate::formats::keys::KeyChannel;
 use crate::formats::settings::{Settings, TangentFilter};
 use crate::nets::audio_net::{AudioOut, mean_values};
 use crate::nets::bundle::{Bundle, BundleHeader, KeySource, PartHeader, PartNets, SlopeSource};
+use crate::nets::condition;
 use crate::nets::data::{self, INFER_CHUNK, INFER_OVERLAP};
 use crate::nets::dropout::Dropout;
 use crate::nets::features::{self, FeatureNorm};
@@ -42,14 +43,22 @@ pub struct PartDense {
     /// differs from `values` (an emotion mix); `None`: it is `values`.
     #[serde(skip)]
     pub neutral_values: Option<Vec<Vec<f64>>>,
+    /// The reduction rule's density for who speaks ([`PartHeader::key_rate`]; 1: none).
+    pub key_rate: f64,
 }
 
 impl PartDense {
-    /// `[channel]` the reduction rule's key frames on the curve KeyNet read. KeyNet places as
-    /// many keys as there are (times the density), so that the count follows each channel's
-    /// motion in this take, and KeyNet decides where they go.
-    pub fn rule_frames(&self) -> Vec<Vec<usize>> {
-        rule_key_frames(self.neutral_values.as_ref().unwrap_or(&self.values))
+    /// `[channel]` the reduction rule's key frames, at `density`
+    /// ([`crate::curve::Reduction::with_density`]), on the curve KeyNet read. KeyNet places as
+    /// many keys as there are, so that the count follows each channel's motion in this take, and
+    /// KeyNet decides where they go.
+    pub fn rule_frames(&self, density: f64) -> Vec<Vec<usize>> {
+        rule_key_frames(self.rule_curves(), density)
+    }
+
+    /// `[channel][frame]` the curve KeyNet read, in value units.
+    pub fn rule_curves(&self) -> &[Vec<f64>] {
+        self.neutral_values.as_ref().unwrap_or(&self.values)
     }
 }
 
@@ -364,6 +373,10 @@ pub fn dense_from_outputs(
         in_slope,
         out_slope,
         neutral_values: (!neutral).then(|| denorm(data::columns(&curve), true)),
+        key_rate: header
+            .key_rate
+            .as_ref()
+            .map_or(1.0, |r| r.of(condition::speaker(cond, nets.keys.members))),
     }
 }
 
@@ -465,14 +478,13 @@ impl FallbackMask {
 /// `cond [frames, emotions + members]` with its emotion weights zeroed (the last `members`
 /// columns, a cast's member one-hot, kept), and whether that is `cond` itself.
 fn emotion_neutral(cond: &Tensor, members: i64) -> (Tensor, bool) {
-    let width = cond.size()[1];
-    let emotions = cond.narrow(1, 0, width - members);
+    let emotions = condition::emotion_columns(cond, members);
     if f64::try_from(emotions.abs().max()).is_ok_and(|m| m == 0.0) {
         return (cond.shallow_clone(), true);
     }
     let zero = emotions.zeros_like();
     let neutral = if members > 0 {
-        Tensor::cat(&[zero, cond.narrow(1, width - members, members)], 1)
+        Tensor::cat(&[zero, condition::member_columns(cond, members)], 1)
     } else {
         zero
     };
@@ -499,9 +511,10 @@ pub fn value_units(cols: Vec<Vec<f64>>, mean: Option<&[f64]>, std: &[f64]) -> Ve
         .collect()
 }
 
-/// Per channel, the frames the reduction rule keys on a curve (`[channel][frame]`, value units).
-pub fn rule_key_frames(channels: &[Vec<f64>]) -> Vec<Vec<usize>> {
-    let rule = crate::curve::Reduction::default();
+/// Per channel, the frames the reduction rule at `density` keys on a curve (`[channel][frame]`,
+/// value units).
+pub fn rule_key_frames(channels: &[Vec<f64>], density: f64) -> Vec<Vec<usize>> {
+    let rule = crate::curve::Reduction::default().with_density(density);
     channels
         .iter()
         .map(|values| {
@@ -513,9 +526,9 @@ pub fn rule_key_frames(channels: &[Vec<f64>]) -> Vec<Vec<usize>> {
         .collect()
 }
 
-/// A part's keys through the controls: smoothing, value filter, KeyNet keys (per channel the
-/// density times as many strongest peaks as [`PartDense::rule_frames`]), the animation rate, then tangents
-/// (or stepped keys).
+/// A part's keys through the controls: smoothing, value filter, keys (the reduction rule's at
+/// the density, or KeyNet's strongest peaks, as many per channel as [`PartDense::rule_frames`]
+/// at the key rate times the density), the animation rate, then tangents (or stepped keys).
 pub fn part_keys(
     dense: &PartDense,
     header: &PartHeader,
@@ -533,8 +546,11 @@ pub fn part_keys(
     let sigma = controls::smooth_sigma(part, &dense.part, settings);
     let filters = settings.filters.clone().unwrap_or_default();
     let density = settings.key_density.unwrap_or(1.0);
+    // KeyNet keys as many frames as the rule would at the animators' key rate times the
+    // artist's density; the rule's own keys take the artist's density alone (the rate cost them
+    // detail: docs/experiments.md, "Key rate").
     let rule_frames = match keying {
-        Keying::KeyNet | Keying::Auto => dense.rule_frames(),
+        Keying::KeyNet | Keying::Auto => dense.rule_frames(density * dense.key_rate),
         Keying::Reduction | Keying::EveryFrame => Vec::new(),
     };
     let reduction = crate::curve::Reduction::default().with_density(density);
@@ -562,7 +578,7 @@ pub fn part_keys(
             let mut frames = match keying {
                 Keying::KeyNet | Keying::Auto => controls::pick_top_keys(
                     &dense.key_prob[c],
-                    (rule_frames[c].len() as f64 * density).round() as usize,
+                    rule_frames[c].len(),
                     min_spacing,
                     &rule_frames[c],
                 ),

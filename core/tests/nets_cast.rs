@@ -8,6 +8,7 @@ use std::sync::OnceLock;
 use audio2rig_core::character::{Cast, Character};
 use audio2rig_core::dataset::Take;
 use audio2rig_core::infer::{InferOptions, Model};
+use audio2rig_core::nets::bundle::{KeyRate, KeySource};
 use audio2rig_core::nets::testing::styled_take;
 use audio2rig_core::nets::{Bundle, Silent, TrainConfig, TrainInput, train};
 use audio2rig_core::synthetic::{ANN, BOB, Style};
@@ -182,4 +183,71 @@ fn a_member_without_a_channel_trains_it_from_the_others_only() {
     assert_eq!(scored, ["bob"]);
     let skill = tongue.metrics.keys.unwrap().skill;
     assert_eq!(skill, tongue.metrics.members["bob"].skill);
+}
+
+#[test]
+fn each_member_gets_the_key_rate_measured_on_its_own_takes() {
+    let bundle = trained();
+    let mouth = bundle
+        .header
+        .parts
+        .iter()
+        .find(|p| p.name == "mouth")
+        .unwrap();
+    let rate = mouth
+        .key_rate
+        .as_ref()
+        .expect("the takes carry animator keys");
+    assert_eq!(rate.members.len(), 2);
+    // Ann is keyed on 1s and bob on 2s: ann's animators put down more keys for the rule's count.
+    assert!(
+        rate.members[0] > rate.members[1],
+        "ann {:.3}, bob {:.3}",
+        rate.members[0],
+        rate.members[1]
+    );
+
+    // The keys of who speaks follow that member's rate (rates below 1: the tiny networks' jittery
+    // curves get nearly a rule key every other frame, as many as `keys.min_spacing` allows).
+    let audio = styled_take(51, 8.0, (24.0, 1001), 0.0, ("", &Style::default()))
+        .unwrap()
+        .audio;
+    let mouth_keys = |members: Vec<f64>, who: &str| -> usize {
+        let mut b = bundle.clone();
+        let i = b
+            .header
+            .parts
+            .iter()
+            .position(|p| p.name == "mouth")
+            .unwrap();
+        b.header.parts[i].keys_from = KeySource::Keynet;
+        b.header.parts[i].key_rate = Some(KeyRate { all: 1.0, members });
+        let model = Model::new(&b, Device::Cpu).unwrap();
+        let opts = InferOptions {
+            start_frame: 1001,
+            character: Some(who.into()),
+            ..InferOptions::default()
+        };
+        let keys = model.infer(&audio, &opts).unwrap();
+        keys.iter()
+            .filter(|c| c.part == "mouth")
+            .map(|c| c.keys.len())
+            .sum()
+    };
+    let (dense, sparse) = (
+        mouth_keys(vec![0.9, 0.3], "ann"),
+        mouth_keys(vec![0.3, 0.9], "ann"),
+    );
+    assert!(
+        dense as f64 > 1.5 * sparse as f64,
+        "{dense} against {sparse}"
+    );
+    let (dense, sparse) = (
+        mouth_keys(vec![0.3, 0.9], "bob"),
+        mouth_keys(vec![0.9, 0.3], "bob"),
+    );
+    assert!(
+        dense as f64 > 1.5 * sparse as f64,
+        "bob: {dense} against {sparse}"
+    );
 }

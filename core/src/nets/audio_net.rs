@@ -41,9 +41,7 @@ impl MemberHead {
 
     /// `r` `[.., channels]` under condition `c`, whose last columns are the member's one-hot.
     fn apply(&self, r: &Tensor, c: &Tensor) -> Tensor {
-        let members = self.gain.size()[0];
-        let width = *c.size().last().expect("a condition has columns");
-        let m = c.narrow(-1, width - members, members);
+        let m = super::condition::member_columns(c, self.gain.size()[0]);
         r * (m.matmul(&self.gain) + 1.0) + m.matmul(&self.bias)
     }
 }

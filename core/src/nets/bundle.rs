@@ -152,7 +152,33 @@ pub struct PartHeader {
     /// v`), fit on the members' held-out takes (`audio.calibrate`); empty: none.
     #[serde(default)]
     pub calibration: Vec<[f64; 2]>,
+    /// The animators' key rate (`keys.fit_rate`): the reduction rule's density at which its key
+    /// count on the decoded curves matched the truth's on the held-out takes. The key file keys
+    /// with the rule at this density (times the artist's), or KeyNet as many. `None` (bundles
+    /// from before, or no truth key held out): 1.
+    #[serde(default)]
+    pub key_rate: Option<KeyRate>,
     pub metrics: PartMetrics,
+}
+
+/// [`PartHeader::key_rate`]: over every held-out take, and per member of a conditioned cast
+/// (in the cast's order; a member no held-out take had gets `all`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct KeyRate {
+    pub all: f64,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub members: Vec<f64>,
+}
+
+impl KeyRate {
+    /// The rate for member `member` of a conditioned cast (`None`: outside a cast, or a
+    /// condition naming no member).
+    pub fn of(&self, member: Option<usize>) -> f64 {
+        member
+            .and_then(|m| self.members.get(m))
+            .copied()
+            .unwrap_or(self.all)
+    }
 }
 
 /// The decoder's mean pose over the training frames, per channel in value units: with no

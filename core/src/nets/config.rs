@@ -464,6 +464,12 @@ pub struct KeyNetConfig {
     pub slope_weight: f64,
     /// Peak picking: keys at least this many frames apart.
     pub min_spacing: usize,
+    /// Measure on the held-out takes the reduction rule's density at which its key count on the
+    /// decoded curve matches the animators', and key at it (`PartHeader::key_rate`; per member
+    /// in a conditioned cast, whose members may key on 1s or on 2s). Bundles from before read
+    /// `false`.
+    #[serde(default)]
+    pub fit_rate: bool,
     /// KeyNet also reads the part's curve (normalised values, velocity, acceleration) beside the
     /// audio, so that it learns where keys go on a curve like the one the decoder gives: the
     /// decoded curve at inference and on the validation take, the truth degraded by
@@ -502,6 +508,7 @@ impl Default for KeyNetConfig {
             pos_weight: 4.0,
             slope_weight: 0.5,
             min_spacing: 2,
+            fit_rate: true,
             curve_input: true,
             curve_hidden: 64,
             curve_augment: CurveAugment::default(),

@@ -74,8 +74,7 @@ impl KeyNet {
             })
             .collect();
         if self.members > 0 {
-            let width = *cond.size().last().unwrap_or(&0);
-            extra.push(cond.narrow(-1, width - self.members, self.members));
+            extra.push(super::condition::member_columns(cond, self.members));
         }
         let extra = match extra.len() {
             0 => None,

@@ -9,6 +9,7 @@
 
 pub mod audio_net;
 pub mod bundle;
+pub mod condition;
 pub mod config;
 pub mod cvae;
 pub mod data;

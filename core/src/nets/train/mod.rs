@@ -10,6 +10,7 @@
 mod augment;
 mod concurrent;
 mod fit;
+mod key_rate;
 mod losses;
 mod members;
 mod part;

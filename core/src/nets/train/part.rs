@@ -13,6 +13,7 @@ use std::collections::BTreeMap;
 use tch::{Kind, Tensor};
 
 use super::fit::{FitPlan, fit};
+use super::key_rate::{fit_key_rate, member_of, rate_message};
 use super::losses::normalised_skill;
 use super::probe::emotion_probe;
 use super::validate::{HeldOut, held_out_metrics};
@@ -87,6 +88,7 @@ pub(super) fn train_part(
         fallback: Vec::new(),
         poses: Some(poses),
         calibration: Vec::new(),
+        key_rate: None,
         metrics: PartMetrics {
             cvae_recon_skill: recon_skill,
             ..PartMetrics::default()
@@ -429,6 +431,14 @@ fn score_held_out(
     if ctx.config.audio.calibrate {
         calibrate(header, &mut dense, tensors, holdouts);
     }
+    if ctx.config.keys.fit_rate {
+        header.key_rate = fit_key_rate(ctx, header, &dense, tensors, holdouts);
+        if let Some(rate) = &header.key_rate {
+            for (d, &h) in dense.iter_mut().zip(holdouts) {
+                d.key_rate = rate.of(member_of(ctx, h));
+            }
+        }
+    }
     let held: Vec<HeldOut> = dense
         .iter()
         .zip(holdouts)
@@ -474,6 +484,9 @@ fn score_held_out(
         keys_scores.key_f1,
         keys_scores.key_count_ratio,
     ));
+    if let Some(rate) = &header.key_rate {
+        progress.message(&rate_message(ctx, rate));
+    }
     if !header.fallback.is_empty() {
         progress.message(&fallback_message(ctx, header));
     }
