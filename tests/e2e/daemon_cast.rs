@@ -113,5 +113,23 @@ fn a_cast_trains_once_on_both_members_and_keys_each_in_its_own_style() {
         "bob's jaw range {bob:.3} against ann's {ann:.3}\n{}",
         d.log()
     );
+
+    // The live preview keys the member it is told speaks, as the drops were keyed; with no name
+    // (and no shot to guess from), it asks who speaks.
+    let bytes = show.wav_bytes(50, 8.0);
+    for (who, dropped) in [("ann", &keyed[0]), ("bob", &keyed[1])] {
+        let (code, body) = d.post(&format!("/preview?character={who}"), "audio/wav", &bytes);
+        assert_eq!(code, 200, "{body}");
+        let k = keys::from_str(&body, "preview").expect("keys");
+        assert_eq!(k.character, who);
+        let (preview, drop) = (jaw_range(&k), jaw_range(dropped));
+        assert!(
+            (preview - drop).abs() < 1e-6,
+            "{who}: preview jaw range {preview} against the drop's {drop}"
+        );
+    }
+    let (code, body) = d.post("/preview", "audio/wav", &bytes);
+    assert_eq!(code, 400, "{body}");
+    assert!(body.contains("say which character"), "{body}");
     assert_eq!(model_list(&show).len(), 1, "still one model version");
 }
