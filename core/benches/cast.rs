@@ -6,9 +6,12 @@
 //!
 //! `cargo bench -p audio2rig-core --bench cast [-- --seeds 1,2 --takes 3 --seconds 15]`, with
 //! `--one-shot` for that case alone (no cross-validation), `--no-own` and `--no-shared` to skip
-//! the per-member models and the shared one, `--member-head` to train with `audio.member_head`. Prints a table per member: key-file skill, corr, key_f1, and the style statistics
-//! amplitude_ratio, amplitude_error and key_count_ratio (docs/design.md, "Metrics"). Synthetic figures: they say the cast keeps
-//! styles apart, nothing about real animation.
+//! the per-member models and the shared one, `--no-member-head` and `--no-key-rate` to train
+//! without `audio.member_head` or `keys.fit_rate` (both on by default; `--member-head` is
+//! accepted and changes nothing). Prints a table per member: key-file skill, corr, key_f1, and
+//! the style statistics amplitude_ratio, amplitude_error and key_count_ratio (docs/design.md,
+//! "Metrics"). Synthetic figures: they say the cast keeps styles apart, nothing about real
+//! animation.
 
 use std::collections::BTreeMap;
 
@@ -34,7 +37,8 @@ struct Args {
     /// Skip the per-member models' cross-validation, the shared model's.
     no_own: bool,
     no_shared: bool,
-    /// The config every model trains with (`--member-head`: `audio.member_head` on).
+    /// The config every model trains with (the defaults, less what `--no-member-head` and
+    /// `--no-key-rate` switch off).
     config: TrainConfig,
 }
 
@@ -57,7 +61,8 @@ fn args() -> Args {
             _ => {}
         }
     }
-    a.config.audio.member_head = argv_has("--member-head");
+    a.config.audio.member_head = !argv_has("--no-member-head");
+    a.config.keys.fit_rate = !argv_has("--no-key-rate");
     a
 }
 
