@@ -1,7 +1,10 @@
 //! The error files beside a drop (`<name>.error.json`): what went wrong and what the animator can
 //! do about it, written inside the roots.
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
+
+use audio2rig_core::character::Character;
 
 use audio2rig_core::formats::error;
 use tracing::warn;
@@ -14,21 +17,27 @@ use crate::show::layout::{self, error_path};
 
 /// The error file's message and help for a drop without a character.
 pub(super) fn unresolved_report(
-    h: &Handle,
+    characters: &BTreeMap<String, Character>,
     seq: &str,
     shot: &str,
     why: character::Unresolved,
 ) -> (String, String) {
     // The names a sidecar can give: a cast's members, not the cast's own name.
-    let configured = character::speakers(&h.config.characters).join(", ");
+    let configured = character::speakers(characters).join(", ");
     match why {
-        character::Unresolved::NamedUnconfigured(c) => (
-            format!("the sidecar names the character {c:?}, which the daemon has no config for"),
-            format!(
-                "Use one of the configured characters ({configured}) in the sidecar's \"character\", \
-                 or ask for {c:?} to be added to the daemon's config."
-            ),
-        ),
+        character::Unresolved::NamedUnconfigured(c) => {
+            match characters.get(&c).and_then(|k| k.cast.as_ref()) {
+                Some(cast) => (
+                    format!("the sidecar names the cast {c:?}, not the member of it who speaks"),
+                    format!(
+                        "Name the member who speaks ({}) in the sidecar's \"character\": the cast's \
+                     model keys each member in its own style.",
+                        cast.members.join(", ")
+                    ),
+                ),
+                None => unconfigured(&c, &configured),
+            }
+        }
         character::Unresolved::PublishedUnconfigured { character: one, .. } => (
             format!(
                 "shot {seq}/{shot} has published animation of {one} only, and the daemon has no \
@@ -62,6 +71,17 @@ pub(super) fn unresolved_report(
             ),
         ),
     }
+}
+
+/// The message and help for a sidecar naming a character no config serves.
+fn unconfigured(c: &str, configured: &str) -> (String, String) {
+    (
+        format!("the sidecar names the character {c:?}, which the daemon has no config for"),
+        format!(
+            "Use one of the configured characters ({configured}) in the sidecar's \"character\", \
+             or ask for {c:?} to be added to the daemon's config."
+        ),
+    )
 }
 
 /// `<name>.error.json`: the format is the core's ([`audio2rig_core::formats::error`]).
@@ -169,5 +189,35 @@ pub async fn write_error(h: &Handle, result_dir: &Path, name: &str, report: &Err
             Some(result_dir),
             format!("cannot write the error file of {name}: {e}"),
         );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use audio2rig_core::character::Cast;
+
+    use super::*;
+
+    #[test]
+    fn a_sidecar_naming_a_cast_is_told_to_name_the_member() {
+        let mut duo = Character::new("duo", 24.0);
+        duo.cast = Some(Cast {
+            members: vec!["ann".into(), "bob".into()],
+            condition: true,
+        });
+        let characters = BTreeMap::from([
+            ("duo".to_string(), duo),
+            ("sam".to_string(), Character::new("sam", 24.0)),
+        ]);
+        let report = |name: &str| {
+            let why = character::Unresolved::NamedUnconfigured(name.into());
+            unresolved_report(&characters, "sq010", "sh010", why)
+        };
+        let (message, help) = report("duo");
+        assert!(message.contains("the cast \"duo\""), "{message}");
+        assert!(help.contains("(ann, bob)"), "{help}");
+        let (message, help) = report("carl");
+        assert!(message.contains("no config for"), "{message}");
+        assert!(help.contains("ann, bob, sam"), "{help}");
     }
 }

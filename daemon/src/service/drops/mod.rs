@@ -506,7 +506,7 @@ impl Tracker {
             h.config.default_character.as_deref(),
             character::Rules::DROPS,
         )
-        .map_err(|why| unresolved_report(h, seq, shot, why))
+        .map_err(|why| unresolved_report(&h.config.characters, seq, shot, why))
     }
 
     /// The drop's job exists already: the same WAV and settings were keyed with this model. The
