@@ -307,7 +307,8 @@ pub fn cond_tensor(cond: &[Vec<f32>], emotions: usize, device: Device) -> Tensor
         .to_device(device)
 }
 
-/// A part's dense outputs (no gradients): the AudioNet ensemble's mean.
+/// A part's dense outputs (no gradients): the AudioNet ensemble's mean, with the ridge head's
+/// share where the part has one.
 pub fn part_dense(
     nets: &PartNets,
     header: &PartHeader,
@@ -318,7 +319,38 @@ pub fn part_dense(
 ) -> PartDense {
     let _guard = tch::no_grad_guard();
     let outs = nets.audio.outputs_take(features, frames, rate);
-    dense_from_outputs(nets, header, &outs, features, frames, cond, rate)
+    let mut dense = dense_from_outputs(nets, header, &outs, features, frames, cond, rate);
+    if let (Some(blend), Some(head)) = (&header.ridge, &nets.ridge) {
+        let ridge = data::columns(&head.predict(features, frames, rate));
+        blend_ridge(&mut dense, &ridge, blend.share, &header.fallback);
+    }
+    dense
+}
+
+/// Moves the curves that follow the audio by `share` of the way from the neutral curve to
+/// `ridge` (`[channel][frame]`, value units): `values + share (ridge - neutral)`, so that an
+/// emotion mix moves the blend as it moved the networks' curve. Fallback channels hold their
+/// pose.
+pub fn blend_ridge(dense: &mut PartDense, ridge: &[Vec<f64>], share: f64, fallback: &[String]) {
+    for (ch, r) in ridge.iter().enumerate() {
+        if fallback.contains(&dense.channels[ch]) {
+            continue;
+        }
+        let delta: Vec<f64> = r
+            .iter()
+            .zip(&dense.rule_curves()[ch])
+            .map(|(r, n)| share * (r - n))
+            .collect();
+        let mut curves = vec![&mut dense.values[ch]];
+        if let Some(n) = dense.neutral_values.as_mut() {
+            curves.push(&mut n[ch]);
+        }
+        for curve in curves {
+            for (v, d) in curve.iter_mut().zip(&delta) {
+                *v += d;
+            }
+        }
+    }
 }
 
 /// A part's dense outputs from AudioNet outputs (their mean): the values under `cond`, the

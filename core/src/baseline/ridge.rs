@@ -44,18 +44,20 @@ pub struct Ridge {
 }
 
 /// Eigen-decomposition of the standardised features' Gram matrix, from which every penalty's
-/// solution is one matrix product away.
-struct Normal {
+/// solution is one matrix product away. Also the networks' ridge head's
+/// ([`crate::nets::ridge_head`]).
+pub(crate) struct Normal {
     eigenvalues: Tensor,
     eigenvectors: Tensor,
     xty: Tensor,
-    feature_mean: Tensor,
-    feature_std: Tensor,
-    target_mean: Tensor,
+    pub(crate) feature_mean: Tensor,
+    pub(crate) feature_std: Tensor,
+    pub(crate) target_mean: Tensor,
 }
 
 impl Normal {
-    fn new(x: &Tensor, y: &Tensor) -> Result<Self> {
+    /// `x` `[rows, features]`, `y` `[rows, targets]`.
+    pub(crate) fn new(x: &Tensor, y: &Tensor) -> Result<Self> {
         let feature_mean = x.mean_dim(0, false, Kind::Double);
         let feature_std = x
             .std_dim(0, false, false)
@@ -77,11 +79,12 @@ impl Normal {
         })
     }
 
-    fn mean_eigenvalue(&self) -> Result<f64> {
+    pub(crate) fn mean_eigenvalue(&self) -> Result<f64> {
         Ok(self.eigenvalues.mean(Kind::Double).double_value(&[]))
     }
 
-    fn solve(&self, lambda: f64) -> Tensor {
+    /// The weights `[features, targets]` (on the standardised features) at penalty `lambda`.
+    pub(crate) fn solve(&self, lambda: f64) -> Tensor {
         let inv = (&self.eigenvalues + lambda).reciprocal().unsqueeze(1);
         let vt_xty = self.eigenvectors.transpose(0, 1).matmul(&self.xty);
         self.eigenvectors.matmul(&(vt_xty * inv))
@@ -172,7 +175,8 @@ impl Ridge {
     }
 }
 
-fn predict_with(
+/// The prediction `[rows, targets]` (double) of weights `w` solved on standardised features.
+pub(crate) fn predict_with(
     x: &Tensor,
     mean: &Tensor,
     std: &Tensor,

@@ -28,6 +28,7 @@ use super::config::TrainConfig;
 use super::cvae::Cvae;
 use super::features::FeatureNorm;
 use super::key_net::KeyNet;
+use super::ridge_head::RidgeHead;
 use crate::character::Character;
 use crate::metrics::Scores;
 use crate::{Error, Result};
@@ -158,7 +159,21 @@ pub struct PartHeader {
     /// from before, or no truth key held out): 1.
     #[serde(default)]
     pub key_rate: Option<KeyRate>,
+    /// The ridge head's share of the curve (`audio.ridge_share`); `None` (bundles from before, or
+    /// the option off): the AudioNets' curve alone.
+    #[serde(default)]
+    pub ridge: Option<RidgeBlend>,
     pub metrics: PartMetrics,
+}
+
+/// [`PartHeader::ridge`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct RidgeBlend {
+    /// `s` in `values + s (ridge - neutral values)`, within 0-1.
+    pub share: f64,
+    /// The ridge penalty (a multiple of the mean eigenvalue of the feature covariance), chosen on
+    /// the AudioNets' held-out takes.
+    pub alpha: f64,
 }
 
 /// [`PartHeader::key_rate`]: over every held-out take, and per member of a conditioned cast
@@ -283,6 +298,9 @@ pub struct PartNets {
     pub audio: AudioEnsemble,
     pub keys_vs: nn::VarStore,
     pub keys: KeyNet,
+    /// In the AudioNet store, where the config asks for the ridge blend (not in a conditioned
+    /// cast).
+    pub ridge: Option<RidgeHead>,
 }
 
 impl PartNets {
@@ -314,6 +332,15 @@ impl PartNets {
             members,
             &config.keys,
         );
+        // Not in a conditioned cast (`core/src/nets/ridge_head.rs`).
+        let ridge = (config.audio.ridge_share > 0.0 && members == 0).then(|| {
+            RidgeHead::new(
+                &(audio_vs.root() / "ridge"),
+                config.features.rate,
+                bands,
+                channels as i64,
+            )
+        });
         PartNets {
             cvae_vs,
             cvae,
@@ -321,6 +348,7 @@ impl PartNets {
             audio,
             keys_vs,
             keys,
+            ridge,
         }
     }
 
@@ -587,6 +615,22 @@ fn check_header(h: &BundleHeader) -> std::result::Result<(), String> {
                 "header part {:?}: its calibration is not {} finite [offset, gain] pairs",
                 p.name,
                 p.channels.len()
+            ));
+        }
+        if let Some(r) = &p.ridge
+            && !((0.0..=1.0).contains(&r.share) && r.alpha.is_finite() && r.alpha > 0.0)
+        {
+            return Err(format!(
+                "header part {:?}: its ridge share {} is not within 0-1 or its penalty {} is \
+                 not positive",
+                p.name, r.share, r.alpha
+            ));
+        }
+        if p.ridge.is_some() && h.config.audio.ridge_share <= 0.0 {
+            return Err(format!(
+                "header part {:?}: it blends ridge, but its config has no ridge head \
+                 (audio.ridge_share = 0)",
+                p.name
             ));
         }
         if let Some(f) = p.fallback.iter().find(|f| !p.channels.contains(f)) {

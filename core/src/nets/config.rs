@@ -72,6 +72,10 @@ impl TrainConfig {
     }
 
     pub fn validate(&self) -> std::result::Result<(), String> {
+        let share = self.audio.ridge_share;
+        if !(0.0..=1.0).contains(&share) {
+            return Err(format!("audio.ridge_share must be within 0-1, got {share}"));
+        }
         let rate = self.features.rate;
         if !(rate.is_power_of_two() && (1..=16).contains(&rate)) {
             return Err(format!(
@@ -367,6 +371,10 @@ pub struct AudioNetConfig {
     /// members' held-out takes (pooled; the gain held within 0-1: it only shrinks motion the
     /// audio over-predicts), and apply it at inference.
     pub calibrate: bool,
+    /// The share of a ridge regression in the curve (`PartHeader::ridge`; docs/networks.md,
+    /// "Ridge blend"), within 0-1; 0: no ridge head. Bundles from before read 0.
+    #[serde(default)]
+    pub ridge_share: f64,
 }
 
 /// How a part's values come from AudioNet: always with the emotion condition acting through the
@@ -418,6 +426,10 @@ impl Default for AudioNetConfig {
             member_head: true,
             fallback_corr: 0.1,
             calibrate: false,
+            // FACEGOOD's CV, seed 1 (docs/experiments.md, "Ridge blend"): 0.2 lifted the worst
+            // fold from 0.165 to 0.195 and the mean from 0.265 to 0.273; fixed shares of 0.1-0.5
+            // all raised the worst fold, and above 0.2 the other folds fell.
+            ridge_share: 0.2,
         }
     }
 }

@@ -17,6 +17,7 @@ pub mod dropout;
 pub mod encoder;
 pub mod features;
 pub mod key_net;
+pub mod ridge_head;
 pub mod testing;
 pub mod train;
 

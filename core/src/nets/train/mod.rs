@@ -15,6 +15,7 @@ mod losses;
 mod members;
 mod part;
 mod probe;
+mod ridge_blend;
 mod validate;
 
 use std::collections::BTreeMap;

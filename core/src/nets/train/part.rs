@@ -16,6 +16,7 @@ use super::fit::{FitPlan, fit};
 use super::key_rate::{fit_key_rate, member_of, rate_message};
 use super::losses::normalised_skill;
 use super::probe::emotion_probe;
+use super::ridge_blend::fit_ridge_blend;
 use super::validate::{HeldOut, held_out_metrics};
 use super::{Net, PartContext, Progress, hash_name, members, seed_draws};
 use crate::Result;
@@ -24,7 +25,7 @@ use crate::infer::{PartDense, dense_from_outputs};
 use crate::metrics;
 use crate::nets::bundle::{
     Bundle, EmotionPoses, EmotionProbe, FitReport, KeySource, PartHeader, PartMetrics, PartNets,
-    PartTraining, SlopeSource,
+    PartTraining, RidgeBlend, SlopeSource,
 };
 use crate::nets::config::{KeyTraining, Schedule};
 use crate::nets::data::{self, Rng, TakeTensors};
@@ -89,6 +90,7 @@ pub(super) fn train_part(
         poses: Some(poses),
         calibration: Vec::new(),
         key_rate: None,
+        ridge: None,
         metrics: PartMetrics {
             cvae_recon_skill: recon_skill,
             ..PartMetrics::default()
@@ -109,7 +111,7 @@ pub(super) fn train_part(
         )?;
         header.has_audio_net = true;
         header.has_key_net = keynet;
-        score_held_out(ctx, &nets, &mut header, &tensors, holdouts, progress);
+        score_held_out(ctx, &nets, &mut header, &tensors, holdouts, progress)?;
     } else {
         progress.message(&format!(
             "part {}: fewer than two takes with audio: only the C-VAE is trained (rebuild skill \
@@ -403,7 +405,7 @@ fn score_held_out(
     tensors: &[TakeTensors],
     holdouts: &[usize],
     progress: &mut dyn Progress,
-) {
+) -> Result<()> {
     let rate = ctx.rate;
     let mut dense: Vec<_> = tch::no_grad(|| {
         holdouts
@@ -430,6 +432,10 @@ fn score_held_out(
     header.metrics.channel_corr = channel_corr;
     if ctx.config.audio.calibrate {
         calibrate(header, &mut dense, tensors, holdouts);
+    }
+    header.ridge = fit_ridge_blend(ctx, nets, header, &mut dense, tensors, holdouts)?;
+    if let Some(m) = ridge_message(ctx, header.ridge.as_ref()) {
+        progress.message(&m);
     }
     if ctx.config.keys.fit_rate {
         header.key_rate = fit_key_rate(ctx, header, &dense, tensors, holdouts);
@@ -492,6 +498,18 @@ fn score_held_out(
     }
     header.metrics.dense = Some(dense_scores);
     header.metrics.keys = Some(keys_scores);
+    Ok(())
+}
+
+/// What the log says of the ridge blend (nothing where the config has none).
+fn ridge_message(ctx: &PartContext, blend: Option<&RidgeBlend>) -> Option<String> {
+    blend.map(|b| {
+        format!(
+            "part {}: ridge takes {:.2} of the curve (audio.ridge_share; penalty {} chosen on \
+             the held-out takes)",
+            ctx.part, b.share, b.alpha
+        )
+    })
 }
 
 /// A cast's key-file scores per member, over the held-out takes of that member that have some
