@@ -5,6 +5,7 @@ use audio2rig_core::nets::audio_net::AudioNet;
 use audio2rig_core::nets::config::TrainConfig;
 use audio2rig_core::nets::dropout::{self, Dropout};
 use audio2rig_core::nets::key_net::KeyNet;
+use audio2rig_core::nets::ridge_head::RidgeHead;
 use tch::nn::OptimizerConfig;
 use tch::{Device, Kind, Tensor, nn};
 
@@ -115,6 +116,24 @@ fn micro() {
         "keynet fwd+bwd: {:.1} ms",
         t.elapsed().as_secs_f64() * 1e3 / 3.0
     );
+    // The ridge head over a 33-minute take at 30 fps (FACEGOOD's mouth: 40 channels), against
+    // real time: its share of `infer`'s budget.
+    let frames = 33 * 60 * 30;
+    let rvs = nn::VarStore::new(Device::Cpu);
+    let head = RidgeHead::new(&rvs.root(), 4, 80, 40);
+    let features = Tensor::randn([frames as i64 * 4, 80], (Kind::Float, Device::Cpu));
+    for i in 0..3 {
+        let t = Instant::now();
+        let _ = head.predict(&features, frames, 4);
+        let secs = t.elapsed().as_secs_f64();
+        if i > 0 {
+            println!(
+                "ridge head, 33 min take: {:.0} ms ({:.0}x real time)",
+                secs * 1e3,
+                frames as f64 / 30.0 / secs
+            );
+        }
+    }
 }
 
 fn main() {

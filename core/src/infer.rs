@@ -13,7 +13,9 @@ use crate::controls::{self, Slopes};
 use crate::formats::keys::KeyChannel;
 use crate::formats::settings::{Settings, TangentFilter};
 use crate::nets::audio_net::{AudioOut, mean_values};
-use crate::nets::bundle::{Bundle, BundleHeader, KeySource, PartHeader, PartNets, SlopeSource};
+use crate::nets::bundle::{
+    Bundle, BundleHeader, KeySource, PartHeader, PartNets, RidgeBlend, SlopeSource,
+};
 use crate::nets::condition;
 use crate::nets::data::{self, INFER_CHUNK, INFER_OVERLAP};
 use crate::nets::dropout::Dropout;
@@ -322,16 +324,21 @@ pub fn part_dense(
     let mut dense = dense_from_outputs(nets, header, &outs, features, frames, cond, rate);
     if let (Some(blend), Some(head)) = (&header.ridge, &nets.ridge) {
         let ridge = data::columns(&head.predict(features, frames, rate));
-        blend_ridge(&mut dense, &ridge, blend.share, &header.fallback);
+        blend_ridge(&mut dense, &ridge, blend, &header.fallback);
     }
     dense
 }
 
-/// Moves the curves that follow the audio by `share` of the way from the neutral curve to
-/// `ridge` (`[channel][frame]`, value units): `values + share (ridge - neutral)`, so that an
-/// emotion mix moves the blend as it moved the networks' curve. Fallback channels hold their
-/// pose.
-pub fn blend_ridge(dense: &mut PartDense, ridge: &[Vec<f64>], share: f64, fallback: &[String]) {
+/// Moves the curves that follow the audio by `blend.share` of the way from the neutral curve to
+/// `ridge` (`[channel][frame]`, value units): `values + share (ridge - neutral)`, the move
+/// smoothed by `blend.smooth` frames, so that an emotion mix moves the blend as it moved the
+/// networks' curve. Fallback channels hold their pose.
+pub fn blend_ridge(
+    dense: &mut PartDense,
+    ridge: &[Vec<f64>],
+    blend: &RidgeBlend,
+    fallback: &[String],
+) {
     for (ch, r) in ridge.iter().enumerate() {
         if fallback.contains(&dense.channels[ch]) {
             continue;
@@ -339,8 +346,9 @@ pub fn blend_ridge(dense: &mut PartDense, ridge: &[Vec<f64>], share: f64, fallba
         let delta: Vec<f64> = r
             .iter()
             .zip(&dense.rule_curves()[ch])
-            .map(|(r, n)| share * (r - n))
+            .map(|(r, n)| blend.share * (r - n))
             .collect();
+        let delta = controls::gaussian_smooth(&delta, blend.smooth);
         let mut curves = vec![&mut dense.values[ch]];
         if let Some(n) = dense.neutral_values.as_mut() {
             curves.push(&mut n[ch]);
@@ -657,4 +665,52 @@ pub fn part_keys(
             }
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn dense(values: Vec<Vec<f64>>) -> PartDense {
+        PartDense {
+            part: "mouth".into(),
+            channels: vec!["jaw".into(), "lid".into()],
+            values,
+            key_prob: Vec::new(),
+            in_slope: Vec::new(),
+            out_slope: Vec::new(),
+            neutral_values: None,
+            key_rate: 1.0,
+        }
+    }
+
+    #[test]
+    fn the_blend_moves_towards_ridge_by_its_share_and_smooths_only_the_move() {
+        // Ridge sits 1 above the jaw, with a frame-to-frame zigzag on top; the lid falls back.
+        let n = 40;
+        let jaw: Vec<f64> = (0..n).map(|f| (f as f64 * 0.3).sin()).collect();
+        let ridge_jaw: Vec<f64> = (jaw.iter().enumerate())
+            .map(|(f, v)| v + 1.0 + if f % 2 == 0 { 0.5 } else { -0.5 })
+            .collect();
+        let ridge = vec![ridge_jaw, vec![9.0; n]];
+        let blend = |smooth: f64| {
+            let mut d = dense(vec![jaw.clone(), vec![0.2; n]]);
+            let b = RidgeBlend {
+                share: 0.5,
+                alpha: 1.0,
+                smooth,
+            };
+            blend_ridge(&mut d, &ridge, &b, &["lid".to_string()]);
+            d.values
+        };
+        let sharp = blend(0.0);
+        assert!((sharp[0][10] - (jaw[10] + 0.5 * 1.5)).abs() < 1e-12);
+        assert!((sharp[0][11] - (jaw[11] + 0.5 * 0.5)).abs() < 1e-12);
+        assert_eq!(sharp[1], vec![0.2; n], "a fallback channel holds its pose");
+        // Smoothed by 2 frames: the offset (half of 1) stays, the zigzag is all but gone.
+        let smooth = blend(2.0);
+        for f in 8..32 {
+            assert!((smooth[0][f] - jaw[f] - 0.5).abs() < 0.01, "frame {f}");
+        }
+    }
 }

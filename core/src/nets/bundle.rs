@@ -166,6 +166,9 @@ pub struct PartHeader {
     pub metrics: PartMetrics,
 }
 
+/// The largest `RidgeBlend::smooth` (frames) a bundle may ask for.
+pub const MAX_RIDGE_SMOOTH: f64 = 100.0;
+
 /// [`PartHeader::ridge`].
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct RidgeBlend {
@@ -174,6 +177,10 @@ pub struct RidgeBlend {
     /// The ridge penalty (a multiple of the mean eigenvalue of the feature covariance), chosen on
     /// the AudioNets' held-out takes.
     pub alpha: f64,
+    /// Gaussian sigma (frames) of the move towards ridge (`audio.ridge_smooth`; bundles from
+    /// before read 0).
+    #[serde(default)]
+    pub smooth: f64,
 }
 
 /// [`PartHeader::key_rate`]: over every held-out take, and per member of a conditioned cast
@@ -618,12 +625,15 @@ fn check_header(h: &BundleHeader) -> std::result::Result<(), String> {
             ));
         }
         if let Some(r) = &p.ridge
-            && !((0.0..=1.0).contains(&r.share) && r.alpha.is_finite() && r.alpha > 0.0)
+            && !((0.0..=1.0).contains(&r.share)
+                && r.alpha.is_finite()
+                && r.alpha > 0.0
+                && (0.0..=MAX_RIDGE_SMOOTH).contains(&r.smooth))
         {
             return Err(format!(
-                "header part {:?}: its ridge share {} is not within 0-1 or its penalty {} is \
-                 not positive",
-                p.name, r.share, r.alpha
+                "header part {:?}: its ridge share {} is not within 0-1, its penalty {} not \
+                 positive, or its smoothing {} not within 0-{MAX_RIDGE_SMOOTH} frames",
+                p.name, r.share, r.alpha, r.smooth
             ));
         }
         if p.ridge.is_some() && h.config.audio.ridge_share <= 0.0 {

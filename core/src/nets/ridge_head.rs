@@ -25,12 +25,10 @@ pub const ALPHAS: [f64; 9] = [1e-3, 3e-3, 1e-2, 3e-2, 0.1, 0.3, 1.0, 3.0, 10.0];
 /// at once.
 const CHUNK: i64 = 4096;
 
-/// The ridge weights of one part.
+/// The ridge weights of one part, the features' standardisation folded in: `x W + bias`.
 pub struct RidgeHead {
-    feature_mean: Tensor,
-    feature_std: Tensor,
-    target_mean: Tensor,
     weights: Tensor,
+    bias: Tensor,
 }
 
 /// The window width: features per frame.
@@ -43,40 +41,54 @@ impl RidgeHead {
     pub fn new(path: &nn::Path, rate: usize, bands: usize, channels: i64) -> Self {
         let width = width(rate, bands);
         RidgeHead {
-            feature_mean: path.zeros_no_train("feature_mean", &[width]),
-            feature_std: path.ones_no_train("feature_std", &[width]),
-            target_mean: path.zeros_no_train("target_mean", &[channels]),
             weights: path.zeros_no_train("weights", &[width, channels]),
+            bias: path.zeros_no_train("bias", &[channels]),
         }
     }
 
-    /// Takes the solution of `normal` at penalty `lambda`.
+    /// Takes the solution of `normal` at penalty `lambda`: `((x - mean) / std) W + target mean`
+    /// as one matrix product and a bias (inference makes no pass over the windows but the
+    /// product).
     pub(crate) fn set(&self, normal: &Normal, lambda: f64) {
-        let weights = normal.solve(lambda);
+        let w = normal.solve(lambda);
+        let weights = &w / normal.feature_std.unsqueeze(1);
+        let bias = &normal.target_mean
+            - (&normal.feature_mean / &normal.feature_std)
+                .unsqueeze(0)
+                .matmul(&w)
+                .squeeze_dim(0);
         tch::no_grad(|| {
-            for (dst, src) in [
-                (&self.feature_mean, &normal.feature_mean),
-                (&self.feature_std, &normal.feature_std),
-                (&self.target_mean, &normal.target_mean),
-                (&self.weights, &weights),
-            ] {
+            for (dst, src) in [(&self.weights, &weights), (&self.bias, &bias)] {
                 dst.shallow_clone().copy_(&src.to_kind(Kind::Float));
             }
         });
     }
 
-    /// `[frames, channels]` values (value units, float) for `[frames * rate, bands]` features.
+    /// `[frames, channels]` values (value units, float) for `[frames * rate, bands]` features:
+    /// the design rows times the weights, without building the rows. Each frame's steps are
+    /// multiplied once by every window offset's weights, and frame f sums offset k's product
+    /// from frame f + k (the same sums as [`windows`] times the weights, 9 times less copying).
     pub fn predict(&self, features: &Tensor, frames: usize, rate: usize) -> Tensor {
         let _guard = tch::no_grad_guard();
         let padded = padded_steps(features, frames, rate);
-        let n = frames as i64;
+        let (n, span, channels) = (frames as i64, 2 * CONTEXT + 1, self.bias.size()[0]);
+        let step_width = padded.size()[1];
+        // [steps * bands, span * channels]: offset k's weights in columns k C .. (k + 1) C.
+        let by_offset = self
+            .weights
+            .view([span, step_width, channels])
+            .permute([1, 0, 2])
+            .reshape([step_width, span * channels]);
         let parts: Vec<Tensor> = (0..n)
             .step_by(CHUNK as usize)
             .map(|start| {
                 let len = CHUNK.min(n - start);
-                let x = windows_of(&padded, start, len);
-                ((x - &self.feature_mean) / &self.feature_std).matmul(&self.weights)
-                    + &self.target_mean
+                let y = padded
+                    .narrow(0, start, len + 2 * CONTEXT)
+                    .matmul(&by_offset);
+                (0..span).fold(self.bias.unsqueeze(0).repeat([len, 1]), |sum, k| {
+                    sum + y.narrow(0, k, len).narrow(1, k * channels, channels)
+                })
             })
             .collect();
         Tensor::cat(&parts, 0)

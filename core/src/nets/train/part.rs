@@ -505,9 +505,9 @@ fn score_held_out(
 fn ridge_message(ctx: &PartContext, blend: Option<&RidgeBlend>) -> Option<String> {
     blend.map(|b| {
         format!(
-            "part {}: ridge takes {:.2} of the curve (audio.ridge_share; penalty {} chosen on \
-             the held-out takes)",
-            ctx.part, b.share, b.alpha
+            "part {}: ridge takes {:.2} of the curve, its move smoothed by {} frames \
+             (audio.ridge_share, audio.ridge_smooth; penalty {} chosen on the held-out takes)",
+            ctx.part, b.share, b.smooth, b.alpha
         )
     })
 }

@@ -80,16 +80,17 @@ pub(super) fn fit_ridge_blend(
         .map(|a| (a, loss(a)))
         .min_by(|a, b| a.1.total_cmp(&b.1))
         .map_or(0, |(a, _)| a);
-    let share = ctx.config.audio.ridge_share;
+    let blend = RidgeBlend {
+        share: ctx.config.audio.ridge_share,
+        alpha: ALPHAS[best],
+        smooth: ctx.config.audio.ridge_smooth,
+    };
     for (d, p) in dense.iter_mut().zip(&held) {
-        blend_ridge(d, &data::columns(&p[best]), share, &header.fallback);
+        blend_ridge(d, &data::columns(&p[best]), &blend, &header.fallback);
     }
     let normal = stack(None)?;
     head.set(&normal, ALPHAS[best] * normal.mean_eigenvalue()?);
-    Ok(Some(RidgeBlend {
-        share,
-        alpha: ALPHAS[best],
-    }))
+    Ok(Some(blend))
 }
 
 /// `[frames, channels]` (double) from `[channels][frames]`.
