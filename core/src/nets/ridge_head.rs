@@ -18,9 +18,6 @@ pub const CONTEXT: i64 = 4;
 /// Every `SUB_STRIDE`-th sub-frame step of the window (neighbours a few ms apart are nearly the
 /// same; it halves the normal equations' size).
 pub const SUB_STRIDE: i64 = 2;
-/// Candidate penalties, as multiples of the mean eigenvalue of the feature covariance (the
-/// baseline's).
-pub const ALPHAS: [f64; 9] = [1e-3, 3e-3, 1e-2, 3e-2, 0.1, 0.3, 1.0, 3.0, 10.0];
 /// Frames per matrix product at inference, so that a long take's windows never sit in memory
 /// at once.
 const CHUNK: i64 = 4096;
@@ -97,8 +94,11 @@ impl RidgeHead {
 
 /// The design rows `[frames, width]` of one take (what [`RidgeHead::predict`] reads), float.
 pub fn windows(features: &Tensor, frames: usize, rate: usize) -> Tensor {
-    let padded = padded_steps(features, frames, rate);
-    windows_of(&padded, 0, frames as i64)
+    // unfold: [frames, steps * bands, 2 CONTEXT + 1] -> frame-major window rows.
+    padded_steps(features, frames, rate)
+        .unfold(0, 2 * CONTEXT + 1, 1)
+        .permute([0, 2, 1])
+        .reshape([frames as i64, -1])
 }
 
 /// `[frames + 2 CONTEXT, steps * bands]`: each frame's kept sub-steps in one row, with
@@ -112,16 +112,6 @@ fn padded_steps(features: &Tensor, frames: usize, rate: usize) -> Tensor {
         .reshape([n, -1]);
     let pad = Tensor::zeros([CONTEXT, steps.size()[1]], (Kind::Float, features.device()));
     Tensor::cat(&[&pad, &steps.to_kind(Kind::Float), &pad], 0)
-}
-
-/// Rows `start .. start + len` of the design: the window of `2 CONTEXT + 1` frames centred on
-/// each.
-fn windows_of(padded: &Tensor, start: i64, len: i64) -> Tensor {
-    let span = padded.narrow(0, start, len + 2 * CONTEXT);
-    // unfold: [len, steps * bands, 2 CONTEXT + 1] -> frame-major window rows.
-    span.unfold(0, 2 * CONTEXT + 1, 1)
-        .permute([0, 2, 1])
-        .reshape([len, -1])
 }
 
 /// The prediction of `normal`'s solution at `lambda` for design rows `x` (double).

@@ -10,11 +10,12 @@ use tch::{Kind, Tensor};
 
 use super::PartContext;
 use crate::Result;
+use crate::baseline::RidgeConfig;
 use crate::baseline::ridge::Normal;
 use crate::infer::{PartDense, blend_ridge};
 use crate::nets::bundle::{PartHeader, PartNets, RidgeBlend};
 use crate::nets::data::{self, TakeTensors};
-use crate::nets::ridge_head::{self, ALPHAS};
+use crate::nets::ridge_head;
 
 /// Fits the head, applies the blend to the held-out curves `dense` (member k's on `holdouts[k]`)
 /// and sets the head's weights; returns the blend (`None`: the part has no head). The held-out
@@ -31,6 +32,8 @@ pub(super) fn fit_ridge_blend(
         return Ok(None);
     };
     let _guard = tch::no_grad_guard();
+    // The baseline's candidate penalties (multiples of the mean eigenvalue).
+    let alphas = RidgeConfig::default().alphas;
     let rows: Vec<Option<(Tensor, Tensor)>> = tensors
         .iter()
         .map(|t| {
@@ -56,7 +59,7 @@ pub(super) fn fit_ridge_blend(
         let scale = normal.mean_eigenvalue()?;
         let (x, _) = rows[h].as_ref().expect("held-out takes have audio");
         held.push(
-            ALPHAS
+            alphas
                 .iter()
                 .map(|a| ridge_head::predict_rows(&normal, a * scale, x))
                 .collect(),
@@ -76,20 +79,20 @@ pub(super) fn fit_ridge_blend(
             })
             .sum()
     };
-    let best = (0..ALPHAS.len())
+    let best = (0..alphas.len())
         .map(|a| (a, loss(a)))
         .min_by(|a, b| a.1.total_cmp(&b.1))
         .map_or(0, |(a, _)| a);
     let blend = RidgeBlend {
         share: ctx.config.audio.ridge_share,
-        alpha: ALPHAS[best],
+        alpha: alphas[best],
         smooth: ctx.config.audio.ridge_smooth,
     };
     for (d, p) in dense.iter_mut().zip(&held) {
         blend_ridge(d, &data::columns(&p[best]), &blend, &header.fallback);
     }
     let normal = stack(None)?;
-    head.set(&normal, ALPHAS[best] * normal.mean_eigenvalue()?);
+    head.set(&normal, alphas[best] * normal.mean_eigenvalue()?);
     Ok(Some(blend))
 }
 
