@@ -1,6 +1,7 @@
 //! A cast: one model for two characters. Publishes of both members (animated in two clearly
 //! different styles) make one training of the cast; a WAV dropped into each member's shot is
-//! keyed by that one model with the member as its condition, each in its own style.
+//! keyed by that one model with the member as its condition, each in its own style. A broken
+//! republish of one member is refused by the gate, member by member.
 
 use std::time::Duration;
 
@@ -9,10 +10,18 @@ use audio2rig_core::synthetic::{ANN, BOB};
 use audio2rig_tests::daemon::{DaemonProc, Show, models, quick_config, wait_for};
 use audio2rig_tests::run_ok;
 
-/// The quick config with the cast `duo` of ann and bob in place of sam, and a quiet period long
-/// enough for the four publishes to be ingested before it ends (one training, not two).
+/// The gate's tolerance (the quick config's 1.0 lets every candidate through).
+const GATE_TOLERANCE: f64 = 0.05;
+
+/// The quick config with the cast `duo` of ann and bob in place of sam, a quiet period long
+/// enough for the four publishes to be ingested before it ends (one training, not two), and a
+/// gate that refuses a member made worse by more than [`GATE_TOLERANCE`].
 fn cast_config() -> String {
     quick_config("")
+        .replace(
+            "gate_tolerance = 1.0",
+            &format!("gate_tolerance = {GATE_TOLERANCE}"),
+        )
         .replace(
             "[characters.sam]\nfps = 24.0\n",
             "[characters.duo]\nfps = 24.0\n[characters.duo.cast]\nmembers = [\"ann\", \"bob\"]\n",
@@ -132,4 +141,49 @@ fn a_cast_trains_once_on_both_members_and_keys_each_in_its_own_style() {
     assert_eq!(code, 400, "{body}");
     assert!(body.contains("say which character"), "{body}");
     assert_eq!(model_list(&show).len(), 1, "still one model version");
+
+    // A broken republish of bob's shots (his animation on another take's audio) makes one
+    // retrain of the cast; the gate scores each member and refuses the candidate for the member
+    // it makes worse, whatever the other does, and v1 keys on.
+    for (shot, seed) in [("sh020", 2), ("sh040", 4)] {
+        show.publish_with_audio_of("sq010", shot, "bob", (seed, 8.0), &BOB.1, seed + 100);
+    }
+    wait_for(
+        "the cast's second model",
+        Duration::from_secs(300),
+        Some(&d),
+        || models(&d, "duo").1 == Some(2),
+    );
+    let list = model_list(&show);
+    let (v1, v2) = (&list[0], &list[1]);
+    assert_eq!(v2["state"], "rejected", "{v2:#}\n{}", d.log());
+    let reason = v2["gate_reason"].as_str().unwrap_or_default();
+    let skill = |v: &serde_json::Value, who: &str| v["metrics"]["members"][who].as_f64();
+    let (before, after) = (
+        skill(v1, "bob").unwrap(),
+        skill(v2, "bob").unwrap_or(f64::NAN),
+    );
+    assert!(
+        after.is_nan() || after < before - GATE_TOLERANCE,
+        "bob's held-out skill {after} against v1's {before}: {v2:#}"
+    );
+    // The first member (by name) the candidate makes worse is the one the reason names.
+    let named = ["ann", "bob"]
+        .into_iter()
+        .find(|who| {
+            let (b, a) = (skill(v1, who).unwrap(), skill(v2, who).unwrap_or(f64::NAN));
+            a.is_nan() || a < b - GATE_TOLERANCE
+        })
+        .unwrap();
+    assert!(
+        reason.starts_with(&format!("member {named}: skill")),
+        "the reason names {named}: {reason:?}"
+    );
+    assert_eq!(models(&d, "duo").0, Some(1), "v1 stays active");
+    show.drop_wav("sq010", "sh020", "line2", 51, 8.0);
+    let out = show.keys_path("sq010", "sh020", "line2");
+    wait_for("bob's key file after the refusal", long, Some(&d), || {
+        out.exists()
+    });
+    assert_eq!(keys::read(&out).expect("keys").model.version, 1);
 }

@@ -78,12 +78,27 @@ impl Show {
         (seed, seconds): (u64, f64),
         style: &Style,
     ) -> PathBuf {
+        self.publish_with_audio_of(seq, shot, character, (seed, seconds), style, seed)
+    }
+
+    /// [`Show::publish_styled`] with the audio of the synthetic take `audio_seed` (as long): with
+    /// another seed, a broken publish whose animation does not match its audio.
+    pub fn publish_with_audio_of(
+        &self,
+        seq: &str,
+        shot: &str,
+        character: &str,
+        (seed, seconds): (u64, f64),
+        style: &Style,
+        audio_seed: u64,
+    ) -> PathBuf {
         let s = synthetic::styled_shot(seed, seconds, FPS, 1001, 0.0, style);
         let anim = s.anim();
+        let audio = synthetic::styled_shot(audio_seed, seconds, FPS, 1001, 0.0, style).audio;
         let scratch = self.dir.path().join("scratch");
         std::fs::create_dir_all(&scratch).unwrap();
-        let wav = scratch.join(format!("{seq}_{shot}_{seed}.wav"));
-        write_wav(&wav, &s.audio, SAMPLE_RATE).unwrap();
+        let wav = scratch.join(format!("{seq}_{shot}_{seed}_{audio_seed}.wav"));
+        write_wav(&wav, &audio, SAMPLE_RATE).unwrap();
         write_publish(
             &self.layout(),
             &PublishRequest {
