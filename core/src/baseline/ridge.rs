@@ -43,6 +43,92 @@ pub struct Ridge {
     pub validation: Vec<(f64, f64)>,
 }
 
+/// Rows per matrix product while summing [`Moments`] (a long design never doubles in memory).
+const CHUNK: i64 = 4096;
+
+/// The sums over a design's rows that [`Normal`] is made from (double): the takes' sums add,
+/// and a fold that leaves a take out subtracts that take's, so no design matrix need be built
+/// whole or twice. Also the networks' ridge head's ([`crate::nets::ridge_head`]).
+pub(crate) struct Moments {
+    rows: f64,
+    sum_x: Tensor,
+    sum_y: Tensor,
+    xtx: Tensor,
+    xty: Tensor,
+}
+
+impl Moments {
+    pub(crate) fn new(features: i64, targets: i64) -> Self {
+        let z = |shape: &[i64]| Tensor::zeros(shape, (Kind::Double, tch::Device::Cpu));
+        Moments {
+            rows: 0.0,
+            sum_x: z(&[features]),
+            sum_y: z(&[targets]),
+            xtx: z(&[features, features]),
+            xty: z(&[features, targets]),
+        }
+    }
+
+    /// The sums of the rows `x` `[rows, features]` with their targets `y` `[rows, targets]`.
+    pub(crate) fn of(x: &Tensor, y: &Tensor) -> Self {
+        let mut m = Moments::new(x.size()[1], y.size()[1]);
+        m.add_rows(x, y);
+        m
+    }
+
+    /// Adds the rows `x` `[rows, features]` with their targets `y` `[rows, targets]`.
+    pub(crate) fn add_rows(&mut self, x: &Tensor, y: &Tensor) {
+        let n = x.size()[0];
+        for start in (0..n).step_by(CHUNK as usize) {
+            let len = CHUNK.min(n - start);
+            let x = x.narrow(0, start, len).to_kind(Kind::Double);
+            let y = y.narrow(0, start, len).to_kind(Kind::Double);
+            let xt = x.transpose(0, 1);
+            self.xtx += xt.matmul(&x);
+            self.xty += xt.matmul(&y);
+            self.sum_x += x.sum_dim_intlist(0, false, Kind::Double);
+            self.sum_y += y.sum_dim_intlist(0, false, Kind::Double);
+            self.rows += len as f64;
+        }
+    }
+
+    /// `self + sign * other`.
+    pub(crate) fn combined(&self, other: &Moments, sign: f64) -> Moments {
+        Moments {
+            rows: self.rows + sign * other.rows,
+            sum_x: &self.sum_x + &other.sum_x * sign,
+            sum_y: &self.sum_y + &other.sum_y * sign,
+            xtx: &self.xtx + &other.xtx * sign,
+            xty: &self.xty + &other.xty * sign,
+        }
+    }
+
+    /// The standardised problem (population standard deviation, at least 1e-6) and its
+    /// eigen-decomposition.
+    pub(crate) fn normal(&self) -> Result<Normal> {
+        let n = self.rows.max(1.0);
+        let feature_mean = &self.sum_x / n;
+        let target_mean = &self.sum_y / n;
+        // Centred sums: X'X - n m m' and X'Y - n m t'.
+        let centred = &self.xtx - feature_mean.outer(&feature_mean) * n;
+        let feature_std = (centred.diagonal(0, 0, 1) / n)
+            .clamp_min(0.0)
+            .sqrt()
+            .clamp_min(1e-6);
+        let gram = centred / feature_std.outer(&feature_std);
+        let xty = (&self.xty - feature_mean.outer(&target_mean) * n) / feature_std.unsqueeze(1);
+        let (eigenvalues, eigenvectors) = gram.f_linalg_eigh("L")?;
+        Ok(Normal {
+            eigenvalues,
+            eigenvectors,
+            xty,
+            feature_mean,
+            feature_std,
+            target_mean,
+        })
+    }
+}
+
 /// Eigen-decomposition of the standardised features' Gram matrix, from which every penalty's
 /// solution is one matrix product away. Also the networks' ridge head's
 /// ([`crate::nets::ridge_head`]).
@@ -56,29 +142,6 @@ pub(crate) struct Normal {
 }
 
 impl Normal {
-    /// `x` `[rows, features]`, `y` `[rows, targets]`.
-    pub(crate) fn new(x: &Tensor, y: &Tensor) -> Result<Self> {
-        let feature_mean = x.mean_dim(0, false, Kind::Double);
-        let feature_std = x
-            .std_dim(0, false, false)
-            .to_kind(Kind::Double)
-            .clamp_min(1e-6);
-        let target_mean = y.mean_dim(0, false, Kind::Double);
-        let xs = ((x.to_kind(Kind::Double) - &feature_mean) / &feature_std).to_kind(Kind::Float);
-        let yc = (y.to_kind(Kind::Double) - &target_mean).to_kind(Kind::Float);
-        let gram = xs.transpose(0, 1).matmul(&xs).to_kind(Kind::Double);
-        let xty = xs.transpose(0, 1).matmul(&yc).to_kind(Kind::Double);
-        let (eigenvalues, eigenvectors) = gram.f_linalg_eigh("L")?;
-        Ok(Normal {
-            eigenvalues,
-            eigenvectors,
-            xty,
-            feature_mean,
-            feature_std,
-            target_mean,
-        })
-    }
-
     pub(crate) fn mean_eigenvalue(&self) -> Result<f64> {
         Ok(self.eigenvalues.mean(Kind::Double).double_value(&[]))
     }
@@ -104,7 +167,8 @@ impl Ridge {
         let means = channel_means(train);
         let (x_train, y_train) = design(train, channels, &config, &means)?;
         let (x_val, y_val) = design(std::slice::from_ref(validation), channels, &config, &means)?;
-        let normal = Normal::new(&x_train, &y_train)?;
+        let train_sums = Moments::of(&x_train, &y_train);
+        let normal = train_sums.normal()?;
         let scale = normal.mean_eigenvalue()?;
         let train_mean =
             Tensor::from_slice(&channels.iter().map(|c| means[c]).collect::<Vec<f64>>());
@@ -138,10 +202,9 @@ impl Ridge {
             "ridge penalty chosen on {}",
             validation.name
         );
-        let x_all = Tensor::cat(&[&x_train, &x_val], 0);
-        let y_all = Tensor::cat(&[&y_train, &y_val], 0);
-        drop((x_train, y_train, x_val, y_val, normal));
-        let normal = Normal::new(&x_all, &y_all)?;
+        let all = train_sums.combined(&Moments::of(&x_val, &y_val), 1.0);
+        drop((x_train, y_train, x_val, y_val, normal, train_sums));
+        let normal = all.normal()?;
         let weights = normal.solve(alpha * normal.mean_eigenvalue()?);
         Ok(Ridge {
             channels: channels.to_vec(),
@@ -227,4 +290,50 @@ fn design(
         ys.push(Tensor::from_slice(&y).view([n as i64, channels.len() as i64]));
     }
     Ok((Tensor::cat(&xs, 0), Tensor::cat(&ys, 0)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn max_diff(a: &Tensor, b: &Tensor) -> f64 {
+        (a - b).abs().max().double_value(&[])
+    }
+
+    /// Sums added chunk by chunk and take by take, less a take, make the normal equations of
+    /// the rest built at once; the standardisation is the population one.
+    #[test]
+    fn moments_add_and_subtract_to_the_rest_s_normal_equations() {
+        tch::manual_seed(7);
+        // Far from zero mean, as raw log-mel is: the centred sums must not lose it.
+        let x = Tensor::randn([9000, 6], (Kind::Float, tch::Device::Cpu)) * 2.0 - 6.0;
+        let y = x.narrow(1, 0, 2).to_kind(Kind::Double) * 0.5 + 1.0;
+        let (a, b) = (x.narrow(0, 0, 5000), x.narrow(0, 5000, 4000));
+        let (ya, yb) = (y.narrow(0, 0, 5000), y.narrow(0, 5000, 4000));
+        let all = Moments::of(&a, &ya).combined(&Moments::of(&b, &yb), 1.0);
+        let rest = all.combined(&Moments::of(&b, &yb), -1.0).normal().unwrap();
+        let xd = a.to_kind(Kind::Double);
+        let mean = xd.mean_dim(0, false, Kind::Double);
+        let std = xd.std_dim(0, false, false);
+        assert!(max_diff(&rest.feature_mean, &mean) < 1e-9);
+        assert!(max_diff(&rest.feature_std, &std) < 1e-9);
+        let xs = (&xd - &mean) / &std;
+        let gram = xs.transpose(0, 1).matmul(&xs);
+        let direct = Moments::of(&a, &ya).normal().unwrap();
+        // Eigenvalues are the Gram's (sum of the diagonal = features x rows).
+        let trace = gram.diagonal(0, 0, 1).sum(Kind::Double).double_value(&[]);
+        let sum = rest.eigenvalues.sum(Kind::Double).double_value(&[]);
+        assert!((sum - trace).abs() < 1e-6 * trace, "{sum} against {trace}");
+        // The solution recovers y = 0.5 x0 + 1 through the standardisation.
+        let w = rest.solve(1e-9);
+        let pred = predict_with(
+            &xd,
+            &rest.feature_mean,
+            &rest.feature_std,
+            &rest.target_mean,
+            &w,
+        );
+        assert!(max_diff(&pred, &ya) < 1e-6);
+        assert!(max_diff(&direct.solve(1e-3), &rest.solve(1e-3)) < 1e-9);
+    }
 }

@@ -10,7 +10,7 @@
 
 use tch::{Kind, Tensor, nn};
 
-use crate::baseline::ridge::{Normal, predict_with};
+use crate::baseline::ridge::{Moments, Normal};
 
 /// Animation frames each side of the frame in the window (+-4 at 30 fps is +-133 ms, the span
 /// the baseline's ridge scored best with on FACEGOOD).
@@ -43,20 +43,27 @@ impl RidgeHead {
         }
     }
 
-    /// Takes the solution of `normal` at penalty `lambda`: `((x - mean) / std) W + target mean`
-    /// as one matrix product and a bias (inference makes no pass over the windows but the
-    /// product).
-    pub(crate) fn set(&self, normal: &Normal, lambda: f64) {
+    /// The solution of `normal` at penalty `lambda`, outside any store: `((x - mean) / std) W +
+    /// target mean` as one matrix product and a bias (inference makes no pass over the windows
+    /// but the product).
+    pub(crate) fn solved(normal: &Normal, lambda: f64) -> Self {
         let w = normal.solve(lambda);
-        let weights = &w / normal.feature_std.unsqueeze(1);
         let bias = &normal.target_mean
             - (&normal.feature_mean / &normal.feature_std)
                 .unsqueeze(0)
                 .matmul(&w)
                 .squeeze_dim(0);
+        RidgeHead {
+            weights: (&w / normal.feature_std.unsqueeze(1)).to_kind(Kind::Float),
+            bias: bias.to_kind(Kind::Float),
+        }
+    }
+
+    /// Takes `solved`'s weights into this head's variables.
+    pub(crate) fn set(&self, solved: &RidgeHead) {
         tch::no_grad(|| {
-            for (dst, src) in [(&self.weights, &weights), (&self.bias, &bias)] {
-                dst.shallow_clone().copy_(&src.to_kind(Kind::Float));
+            for (dst, src) in [(&self.weights, &solved.weights), (&self.bias, &solved.bias)] {
+                dst.shallow_clone().copy_(src);
             }
         });
     }
@@ -94,11 +101,31 @@ impl RidgeHead {
 
 /// The design rows `[frames, width]` of one take (what [`RidgeHead::predict`] reads), float.
 pub fn windows(features: &Tensor, frames: usize, rate: usize) -> Tensor {
-    // unfold: [frames, steps * bands, 2 CONTEXT + 1] -> frame-major window rows.
-    padded_steps(features, frames, rate)
+    rows(&padded_steps(features, frames, rate), 0, frames as i64)
+}
+
+/// The sums of one take's design rows with its targets `y` `[frames, channels]`, built
+/// [`CHUNK`] frames at a time (a long take's rows never sit in memory whole).
+pub(crate) fn moments(features: &Tensor, frames: usize, rate: usize, y: &Tensor) -> Moments {
+    let padded = padded_steps(features, frames, rate);
+    let n = frames as i64;
+    let width = padded.size()[1] * (2 * CONTEXT + 1);
+    let mut m = Moments::new(width, y.size()[1]);
+    for start in (0..n).step_by(CHUNK as usize) {
+        let len = CHUNK.min(n - start);
+        m.add_rows(&rows(&padded, start, len), &y.narrow(0, start, len));
+    }
+    m
+}
+
+/// Frames `start .. start + len` of the design rows, from [`padded_steps`].
+fn rows(padded: &Tensor, start: i64, len: i64) -> Tensor {
+    // unfold: [len, steps * bands, 2 CONTEXT + 1] -> frame-major window rows.
+    padded
+        .narrow(0, start, len + 2 * CONTEXT)
         .unfold(0, 2 * CONTEXT + 1, 1)
         .permute([0, 2, 1])
-        .reshape([frames as i64, -1])
+        .reshape([len, -1])
 }
 
 /// `[frames + 2 CONTEXT, steps * bands]`: each frame's kept sub-steps in one row, with
@@ -112,17 +139,6 @@ fn padded_steps(features: &Tensor, frames: usize, rate: usize) -> Tensor {
         .reshape([n, -1]);
     let pad = Tensor::zeros([CONTEXT, steps.size()[1]], (Kind::Float, features.device()));
     Tensor::cat(&[&pad, &steps.to_kind(Kind::Float), &pad], 0)
-}
-
-/// The prediction of `normal`'s solution at `lambda` for design rows `x` (double).
-pub(crate) fn predict_rows(normal: &Normal, lambda: f64, x: &Tensor) -> Tensor {
-    predict_with(
-        x,
-        &normal.feature_mean,
-        &normal.feature_std,
-        &normal.target_mean,
-        &normal.solve(lambda),
-    )
 }
 
 #[cfg(test)]
@@ -161,11 +177,10 @@ mod tests {
             .map(|i| 2.0 * f64::from(level.get(i + 1).copied().unwrap_or(0.0)))
             .collect();
         let y = Tensor::from_slice(&target).view([frames as i64, 1]);
-        let x = windows(&f, frames, 2);
-        let normal = Normal::new(&x, &y).unwrap();
+        let normal = moments(&f, frames, 2, &y).normal().unwrap();
         let vs = nn::VarStore::new(tch::Device::Cpu);
         let head = RidgeHead::new(&vs.root(), 2, 1, 1);
-        head.set(&normal, 1e-6);
+        head.set(&RidgeHead::solved(&normal, 1e-6));
         let pred = Vec::<f32>::try_from(head.predict(&f, frames, 2).view([-1])).unwrap();
         assert_eq!(pred.len(), frames);
         let worst = pred

@@ -5,17 +5,21 @@
 //! share on the held-out takes came out 0.6-0.7 on FACEGOOD and lost up to 0.08 skill (one
 //! AudioNet's held-out curve errs more than the ensemble's the key file is made from, so the
 //! share fit there overrates ridge; docs/experiments.md, "Ridge blend").
+//!
+//! The normal equations come from sums over each take's design rows, built a chunk of frames
+//! at a time: fold k's are every take's less its held-out take's, so no design matrix is ever
+//! whole in memory, and the rows are multiplied once, not once per fold.
 
 use tch::{Kind, Tensor};
 
 use super::PartContext;
 use crate::Result;
 use crate::baseline::RidgeConfig;
-use crate::baseline::ridge::Normal;
+use crate::baseline::ridge::Moments;
 use crate::infer::{PartDense, blend_ridge};
 use crate::nets::bundle::{PartHeader, PartNets, RidgeBlend};
 use crate::nets::data::{self, TakeTensors};
-use crate::nets::ridge_head;
+use crate::nets::ridge_head::{self, RidgeHead};
 
 /// Fits the head, applies the blend to the held-out curves `dense` (member k's on `holdouts[k]`)
 /// and sets the head's weights; returns the blend (`None`: the part has no head). The held-out
@@ -34,34 +38,35 @@ pub(super) fn fit_ridge_blend(
     let _guard = tch::no_grad_guard();
     // The baseline's candidate penalties (multiples of the mean eigenvalue).
     let alphas = RidgeConfig::default().alphas;
-    let rows: Vec<Option<(Tensor, Tensor)>> = tensors
-        .iter()
-        .map(|t| {
-            t.features.as_ref().map(|f| {
-                let x = ridge_head::windows(f, t.frames, ctx.rate);
-                (x, targets(&t.raw))
-            })
-        })
-        .collect();
-    let stack = |skip: Option<usize>| -> Result<Normal> {
-        let (xs, ys): (Vec<&Tensor>, Vec<&Tensor>) = rows
-            .iter()
-            .enumerate()
-            .filter(|&(i, _)| Some(i) != skip)
-            .filter_map(|(_, r)| r.as_ref().map(|(x, y)| (x, y)))
-            .unzip();
-        Normal::new(&Tensor::cat(&xs, 0), &Tensor::cat(&ys, 0))
-    };
+    let targets: Vec<Tensor> = tensors.iter().map(|t| targets(&t.raw)).collect();
+    // The sums over every take with audio, and each held-out take's own: fold k's are the
+    // difference.
+    let width = ridge_head::width(ctx.rate, ctx.bands);
+    let mut total = Moments::new(width, header.channels.len() as i64);
+    let mut own = Vec::with_capacity(holdouts.len());
+    for (i, t) in tensors.iter().enumerate() {
+        let Some(f) = &t.features else { continue };
+        let m = ridge_head::moments(f, t.frames, ctx.rate, &targets[i]);
+        total = total.combined(&m, 1.0);
+        if holdouts.contains(&i) {
+            own.push((i, m));
+        }
+    }
     // Per fold and penalty, ridge's held-out curve `[frames, channels]`.
     let mut held: Vec<Vec<Tensor>> = Vec::with_capacity(holdouts.len());
     for &h in holdouts {
-        let normal = stack(Some(h))?;
+        let (_, m) = own
+            .iter()
+            .find(|(i, _)| *i == h)
+            .expect("held-out takes have audio");
+        let normal = total.combined(m, -1.0).normal()?;
         let scale = normal.mean_eigenvalue()?;
-        let (x, _) = rows[h].as_ref().expect("held-out takes have audio");
+        let t = &tensors[h];
+        let f = t.features.as_ref().expect("held-out takes have audio");
         held.push(
             alphas
                 .iter()
-                .map(|a| ridge_head::predict_rows(&normal, a * scale, x))
+                .map(|a| RidgeHead::solved(&normal, a * scale).predict(f, t.frames, ctx.rate))
                 .collect(),
         );
     }
@@ -71,8 +76,7 @@ pub(super) fn fit_ridge_blend(
             .iter()
             .zip(&held)
             .map(|(&h, p)| {
-                let (_, y) = rows[h].as_ref().expect("held-out takes have audio");
-                let sse = ((&p[a] - y).square() * moving_mask(header, &tensors[h]))
+                let sse = ((&p[a] - &targets[h]).square() * moving_mask(header, &tensors[h]))
                     .sum(Kind::Double)
                     .double_value(&[]);
                 sse / variance(header, &tensors[h]).max(1e-12)
@@ -91,8 +95,11 @@ pub(super) fn fit_ridge_blend(
     for (d, p) in dense.iter_mut().zip(&held) {
         blend_ridge(d, &data::columns(&p[best]), &blend, &header.fallback);
     }
-    let normal = stack(None)?;
-    head.set(&normal, alphas[best] * normal.mean_eigenvalue()?);
+    let normal = total.normal()?;
+    head.set(&RidgeHead::solved(
+        &normal,
+        alphas[best] * normal.mean_eigenvalue()?,
+    ));
     Ok(Some(blend))
 }
 
@@ -105,24 +112,26 @@ fn targets(raw: &[Vec<f64>]) -> Tensor {
         .transpose(0, 1)
 }
 
-/// `[1, channels]` 1 on the channels the penalty is chosen on: the take has them, and they follow the
+/// Whether the penalty is chosen on channel `ch` of a take: the take has it, and it follows the
 /// audio (not in the fallback).
+fn scored(header: &PartHeader, take: &TakeTensors, ch: usize) -> bool {
+    take.has[ch] && !header.fallback.contains(&header.channels[ch])
+}
+
+/// `[1, channels]`: 1 on the [`scored`] channels.
 fn moving_mask(header: &PartHeader, take: &TakeTensors) -> Tensor {
-    let m: Vec<f64> = header
-        .channels
-        .iter()
-        .zip(&take.has)
-        .map(|(c, &has)| f64::from(u8::from(has && !header.fallback.contains(c))))
+    let m: Vec<f64> = (0..header.channels.len())
+        .map(|ch| f64::from(u8::from(scored(header, take, ch))))
         .collect();
     Tensor::from_slice(&m).view([1, -1])
 }
 
-/// A take's squared deviation from the part's means over the channels of [`moving_mask`] (value
+/// A take's squared deviation from the part's means over the [`scored`] channels (value
 /// units): what its skill divides by.
 fn variance(header: &PartHeader, t: &TakeTensors) -> f64 {
-    (header.channels.iter().enumerate())
-        .filter(|&(ch, name)| t.has[ch] && !header.fallback.contains(name))
-        .map(|(ch, _)| {
+    (0..header.channels.len())
+        .filter(|&ch| scored(header, t, ch))
+        .map(|ch| {
             let m = header.mean[ch];
             t.raw[ch].iter().map(|v| (v - m).powi(2)).sum::<f64>()
         })
