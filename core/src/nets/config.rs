@@ -438,14 +438,13 @@ impl Default for AudioNetConfig {
             member_head: true,
             fallback_corr: 0.1,
             calibrate: false,
-            // FACEGOOD's CV, seed 1 (docs/experiments.md, "Ridge blend"): 0.2 lifted the worst
-            // fold from 0.165 to 0.195 and the mean from 0.265 to 0.273; fixed shares of 0.1-0.5
-            // all raised the worst fold, and above 0.2 the other folds fell.
-            ridge_share: 0.2,
-            // The same CV with the move smoothed by 1 frame: skill level (mean 0.274 against
-            // 0.273, the worst fold 0.195 both), corr 0.392 -> 0.398, jitter 0.477 -> 0.498,
-            // key_f1 0.454 -> 0.458.
-            ridge_smooth: 1.0,
+            // FACEGOOD's CV, seeds 1 and 2, every share and smoothing on the same trained
+            // networks (docs/experiments.md, "Ridge blend"): 0.5 of the way to ridge, the move
+            // smoothed by 3 frames, is where every fold of both seeds beats ridge (the worst by
+            // 0.003) with jitter above 0.5 (0.511); the mean is 0.265 against 0.272 at 0.2 / 1,
+            // which left 1114_2_03 0.016 below ridge and jitter at 0.492.
+            ridge_share: 0.5,
+            ridge_smooth: 3.0,
         }
     }
 }
