@@ -8,7 +8,7 @@
 //! `--one-shot` for that case alone (no cross-validation), `--no-own` and `--no-shared` to skip
 //! the per-member models and the shared one, `--no-member-head` and `--no-key-rate` to train
 //! without `audio.member_head` or `keys.fit_rate` (both on by default; `--member-head` is
-//! accepted and changes nothing). Prints a table per member: key-file skill, corr, key_f1, and
+//! accepted and changes nothing), `--member-head-rate K` to set `audio.member_head_rate`. Prints a table per member: key-file skill, corr, key_f1, and
 //! the style statistics amplitude_ratio, amplitude_error and key_count_ratio (docs/design.md,
 //! "Metrics"). Synthetic figures: they say the cast keeps styles apart, nothing about real
 //! animation.
@@ -58,6 +58,9 @@ fn args() -> Args {
             "--seeds" => a.seeds = w[1].split(',').filter_map(|s| s.parse().ok()).collect(),
             "--takes" => a.takes = w[1].parse().expect("--takes N"),
             "--seconds" => a.seconds = w[1].parse().expect("--seconds S"),
+            "--member-head-rate" => {
+                a.config.audio.member_head_rate = w[1].parse().expect("--member-head-rate K")
+            }
             _ => {}
         }
     }

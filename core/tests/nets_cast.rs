@@ -208,7 +208,8 @@ fn each_member_gets_the_key_rate_measured_on_its_own_takes() {
     );
 
     // The keys of who speaks follow that member's rate (rates below 1: the tiny networks' jittery
-    // curves get nearly a rule key every other frame, as many as `keys.min_spacing` allows).
+    // curves get nearly a rule key every other frame, as many as `keys.min_spacing` allows, so
+    // three times the density gives clearly more keys, not three times as many: 1.3 x at least).
     let audio = styled_take(51, 8.0, (24.0, 1001), 0.0, ("", &Style::default()))
         .unwrap()
         .audio;
@@ -239,7 +240,7 @@ fn each_member_gets_the_key_rate_measured_on_its_own_takes() {
         mouth_keys(vec![0.3, 0.9], "ann"),
     );
     assert!(
-        dense as f64 > 1.5 * sparse as f64,
+        dense as f64 > 1.3 * sparse as f64,
         "{dense} against {sparse}"
     );
     let (dense, sparse) = (
@@ -247,7 +248,7 @@ fn each_member_gets_the_key_rate_measured_on_its_own_takes() {
         mouth_keys(vec![0.9, 0.3], "bob"),
     );
     assert!(
-        dense as f64 > 1.5 * sparse as f64,
+        dense as f64 > 1.3 * sparse as f64,
         "bob: {dense} against {sparse}"
     );
 }

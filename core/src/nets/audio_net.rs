@@ -22,13 +22,15 @@ pub struct AudioOut {
     pub member: Option<MemberHead>,
 }
 
-/// `audio.member_head`: the direct head's values of member m are `r * (1 + gain[m]) + bias[m]`,
-/// both `[members, channels]` and zero at the start, so that a member's amplitude and rest pose
-/// need not reach the shared head through the decoder alone.
+/// `audio.member_head`: the direct head's values of member m are `r * (1 + k gain[m]) + k
+/// bias[m]`, both `[members, channels]` and zero at the start, so that a member's amplitude and
+/// rest pose need not reach the shared head through the decoder alone; `k` is
+/// `audio.member_head_rate` (how much faster than the other variables they move).
 #[derive(Debug)]
 pub struct MemberHead {
     gain: Tensor,
     bias: Tensor,
+    rate: f64,
 }
 
 impl MemberHead {
@@ -36,13 +38,14 @@ impl MemberHead {
         MemberHead {
             gain: self.gain.shallow_clone(),
             bias: self.bias.shallow_clone(),
+            rate: self.rate,
         }
     }
 
     /// `r` `[.., channels]` under condition `c`, whose last columns are the member's one-hot.
     fn apply(&self, r: &Tensor, c: &Tensor) -> Tensor {
         let m = super::condition::member_columns(c, self.gain.size()[0]);
-        r * (m.matmul(&self.gain) + 1.0) + m.matmul(&self.bias)
+        r * (m.matmul(&self.gain) * self.rate + 1.0) + m.matmul(&self.bias) * self.rate
     }
 }
 
@@ -116,6 +119,7 @@ impl AudioNet {
         let member = (cfg.member_head && members > 0 && residual.is_some()).then(|| MemberHead {
             gain: p.zeros("member_gain", &[members, channels]),
             bias: p.zeros("member_bias", &[members, channels]),
+            rate: cfg.member_head_rate,
         });
         AudioNet {
             encoder,
@@ -277,6 +281,7 @@ mod tests {
             // channel 1 by 0.5.
             gain: Tensor::from_slice(&[1.0f32, 0.0, 0.0, 0.0]).view([2, 2]),
             bias: Tensor::from_slice(&[0.0f32, 0.0, 0.0, 0.5]).view([2, 2]),
+            rate: 1.0,
         };
         let r = Tensor::from_slice(&[0.3f32, -0.2]).view([1, 2]);
         // The condition: one emotion weight, then the member's one-hot.
@@ -286,6 +291,14 @@ mod tests {
         assert_eq!(at(&cond([0.7, 0.0, 1.0])), [0.3, 0.3]);
         // Member columns at zero (the emotion probe): the shared head as it is.
         assert_eq!(at(&cond([0.7, 0.0, 0.0])), [0.3, -0.2]);
+        // At rate 2 the same variables move twice as far.
+        let fast = MemberHead { rate: 2.0, ..head };
+        let at = |c: &Tensor| Vec::<f32>::try_from(fast.apply(&r, c).view([-1])).unwrap();
+        let near = |got: Vec<f32>, want: [f32; 2]| {
+            assert!(got.iter().zip(want).all(|(g, w)| (g - w).abs() < 1e-6), "{got:?}");
+        };
+        near(at(&cond([0.7, 1.0, 0.0])), [0.9, -0.2]);
+        near(at(&cond([0.7, 0.0, 1.0])), [0.3, 0.8]);
     }
 
     #[test]

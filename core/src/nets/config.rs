@@ -83,6 +83,13 @@ impl TrainConfig {
                 super::bundle::MAX_RIDGE_SMOOTH
             ));
         }
+        let head_rate = self.audio.member_head_rate;
+        if !(head_rate > 0.0 && head_rate <= MAX_MEMBER_HEAD_RATE) {
+            return Err(format!(
+                "audio.member_head_rate must be above 0 and at most {MAX_MEMBER_HEAD_RATE}, got \
+                 {head_rate}"
+            ));
+        }
         let rate = self.features.rate;
         if !(rate.is_power_of_two() && (1..=16).contains(&rate)) {
             return Err(format!(
@@ -369,6 +376,12 @@ pub struct AudioNetConfig {
     /// Bundles from before read false.
     #[serde(default)]
     pub member_head: bool,
+    /// The member head's values are its variables times this: Adam moves a variable by about
+    /// the learning rate a step whatever its gradient, so at 1 a member's gain could move by
+    /// about 0.2 over a small cast's 160 steps, where the synthetic cast's bob wants 2-3 times
+    /// ann's amplitude. Within 0-`MAX_MEMBER_HEAD_RATE` exclusive of 0; bundles from before read 1.
+    #[serde(default = "one_f64")]
+    pub member_head_rate: f64,
     /// A channel whose curve correlates with the truth by at most this, in the mean over the
     /// members' held-out takes where the truth moves, does not follow the audio: it holds the emotion-conditioned mean pose, with few
     /// keys. (Correlation, not skill: a channel the audio drives but whose held-out amplitude is
@@ -409,6 +422,13 @@ fn one() -> usize {
     1
 }
 
+fn one_f64() -> f64 {
+    1.0
+}
+
+/// The largest `audio.member_head_rate`.
+pub const MAX_MEMBER_HEAD_RATE: f64 = 100.0;
+
 impl Default for AudioNetConfig {
     fn default() -> Self {
         AudioNetConfig {
@@ -436,6 +456,7 @@ impl Default for AudioNetConfig {
             members: 3,
             output: AudioOutput::Direct,
             member_head: true,
+            member_head_rate: 10.0,
             fallback_corr: 0.1,
             calibrate: false,
             // FACEGOOD's CV, seeds 1 and 2, every share and smoothing on the same trained
@@ -601,6 +622,19 @@ mod tests {
         old.as_object_mut().unwrap().remove("member_head");
         let read: AudioNetConfig = serde_json::from_value(old).unwrap();
         assert!(!read.member_head);
+        // A member head from before its rate moved at the rate of every other variable.
+        let mut old = serde_json::to_value(AudioNetConfig::default()).unwrap();
+        old.as_object_mut().unwrap().remove("member_head_rate");
+        let read: AudioNetConfig = serde_json::from_value(old).unwrap();
+        assert_eq!(read.member_head_rate, 1.0);
+        for bad in [0.0, -1.0, f64::NAN, 1e3] {
+            let mut c = TrainConfig::default();
+            c.audio.member_head_rate = bad;
+            assert!(
+                c.validate().is_err_and(|e| e.contains("member_head_rate")),
+                "{bad}"
+            );
+        }
     }
 
     #[test]
