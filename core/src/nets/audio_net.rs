@@ -295,7 +295,10 @@ mod tests {
         let fast = MemberHead { rate: 2.0, ..head };
         let at = |c: &Tensor| Vec::<f32>::try_from(fast.apply(&r, c).view([-1])).unwrap();
         let near = |got: Vec<f32>, want: [f32; 2]| {
-            assert!(got.iter().zip(want).all(|(g, w)| (g - w).abs() < 1e-6), "{got:?}");
+            assert!(
+                got.iter().zip(want).all(|(g, w)| (g - w).abs() < 1e-6),
+                "{got:?}"
+            );
         };
         near(at(&cond([0.7, 1.0, 0.0])), [0.9, -0.2]);
         near(at(&cond([0.7, 0.0, 1.0])), [0.3, 0.8]);
