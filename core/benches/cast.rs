@@ -5,13 +5,14 @@
 //! one-shot case: bob with a single shot of his own, in the cast or alone.
 //!
 //! `cargo bench -p audio2rig-core --bench cast [-- --seeds 1,2 --takes 3 --seconds 15]`, with
-//! `--one-shot` for that case alone (no cross-validation), `--no-own` and `--no-shared` to skip
-//! the per-member models and the shared one, `--no-member-head` and `--no-key-rate` to train
-//! without `audio.member_head` or `keys.fit_rate` (both on by default; `--member-head` is
-//! accepted and changes nothing), `--member-head-rate K` to set `audio.member_head_rate`. Prints a table per member: key-file skill, corr, key_f1, and
-//! the style statistics amplitude_ratio, amplitude_error and key_count_ratio (docs/design.md,
-//! "Metrics"). Synthetic figures: they say the cast keeps styles apart, nothing about real
-//! animation.
+//! `--one-shot` for that case alone (no cross-validation); `--no-own`, `--no-shared` and
+//! `--no-cast` skip the per-member models, the shared one and the conditioned cast (with the
+//! one-shot case); `--no-member-head` and `--no-key-rate` train without `audio.member_head` or
+//! `keys.fit_rate` (both on by default; `--member-head` is accepted and changes nothing), and
+//! `--member-head-rate K` sets `audio.member_head_rate`. Prints a table per member: key-file
+//! skill, corr, key_f1, and the style statistics amplitude_ratio, amplitude_error and
+//! key_count_ratio (docs/design.md, "Metrics"). Synthetic figures: they say the cast keeps styles
+//! apart, nothing about real animation.
 
 use std::collections::BTreeMap;
 
@@ -37,6 +38,8 @@ struct Args {
     /// Skip the per-member models' cross-validation, the shared model's.
     no_own: bool,
     no_shared: bool,
+    /// Skip the conditioned cast's cross-validation and the one-shot case after it.
+    no_cast: bool,
     /// The config every model trains with (the defaults, less what `--no-member-head` and
     /// `--no-key-rate` switch off).
     config: TrainConfig,
@@ -50,6 +53,7 @@ fn args() -> Args {
         one_shot: argv_has("--one-shot"),
         no_own: argv_has("--no-own"),
         no_shared: argv_has("--no-shared"),
+        no_cast: argv_has("--no-cast"),
         config: TrainConfig::default(),
     };
     let argv: Vec<String> = std::env::args().collect();
@@ -158,7 +162,10 @@ fn main() {
         true => BTreeMap::new(),
         false => per_member(&cross_validate(&cast(false), &all, &a)),
     };
-    let conditioned = per_member(&cross_validate(&cast(true), &all, &a));
+    let conditioned = match a.no_cast {
+        true => BTreeMap::new(),
+        false => per_member(&cross_validate(&cast(true), &all, &a)),
+    };
     for (who, _) in MEMBERS {
         println!("{who}:");
         if let Some(own) = alone.get(who) {
@@ -167,9 +174,13 @@ fn main() {
         if let Some(shared) = shared.get(who) {
             println!("{}", row("shared, no condition", shared));
         }
-        println!("{}", row("cast, conditioned", &conditioned[who]));
+        if let Some(cast) = conditioned.get(who) {
+            println!("{}", row("cast, conditioned", cast));
+        }
     }
-    one_shot(&all, &a);
+    if !a.no_cast {
+        one_shot(&all, &a);
+    }
 }
 
 /// Bob with one shot of his own (his first) beside all of ann's, keyed on his other takes; and
