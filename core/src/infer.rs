@@ -566,6 +566,22 @@ pub fn rule_key_frames(channels: &[Vec<f64>], density: f64) -> Vec<Vec<usize>> {
         .collect()
 }
 
+/// The reduction rule that keys `channel` of a part at the artist's `density`: at the part's
+/// key rate times it, but a channel holding the emotion pose (in `fallback`) keeps the density alone,
+/// as the rate was measured on the channels that follow the audio.
+pub fn channel_rule(
+    dense: &PartDense,
+    fallback: &[String],
+    channel: &str,
+    density: f64,
+) -> crate::curve::Reduction {
+    let rate = match fallback.iter().any(|f| f == channel) {
+        true => 1.0,
+        false => dense.key_rate,
+    };
+    crate::curve::Reduction::default().with_density(density * rate)
+}
+
 /// A part's keys through the controls: smoothing, value filter, keys (the reduction rule's at
 /// the density, or KeyNet's strongest peaks, as many per channel as [`PartDense::rule_frames`]
 /// at the key rate times the density), the animation rate, then tangents (or stepped keys).
@@ -586,14 +602,14 @@ pub fn part_keys(
     let sigma = controls::smooth_sigma(part, &dense.part, settings);
     let filters = settings.filters.clone().unwrap_or_default();
     let density = settings.key_density.unwrap_or(1.0);
-    // KeyNet keys as many frames as the rule would at the animators' key rate times the
-    // artist's density; the rule's own keys take the artist's density alone (the rate cost them
-    // detail: docs/experiments.md, "Key rate").
+    // Keys come at the animators' key rate times the artist's density: KeyNet keys as many
+    // frames as the rule would there, and the rule keys there itself. The rate exists only where
+    // takes carry the animator's keys (1 on dense takes, where it cost detail:
+    // docs/experiments.md, "Key rate").
     let rule_frames = match keying {
         Keying::KeyNet | Keying::Auto => dense.rule_frames(density * dense.key_rate),
         Keying::Reduction | Keying::EveryFrame => Vec::new(),
     };
-    let reduction = crate::curve::Reduction::default().with_density(density);
     let tangent = filters.tangent.unwrap_or(match header.slopes {
         SlopeSource::Keynet => TangentFilter::Model,
         SlopeSource::Decoded => TangentFilter::Clamped,
@@ -615,6 +631,7 @@ pub fn part_keys(
                 }
                 k => k,
             };
+            let reduction = channel_rule(dense, &header.fallback, name, density);
             let mut frames = match keying {
                 Keying::KeyNet | Keying::Auto => controls::pick_top_keys(
                     &dense.key_prob[c],
@@ -712,5 +729,25 @@ mod tests {
         for f in 8..32 {
             assert!((smooth[0][f] - jaw[f] - 0.5).abs() < 0.01, "frame {f}");
         }
+    }
+
+    #[test]
+    fn the_rule_keys_at_the_key_rate_but_a_fallback_channel_at_the_density_alone() {
+        let n = 200;
+        let speech: Vec<f64> = (0..n)
+            .map(|f| 0.3 * (f as f64 * 0.4).sin() * (1.0 + 0.5 * (f as f64 * 0.07).sin()))
+            .collect();
+        let mut d = dense(vec![speech.clone(), speech.clone()]);
+        d.key_rate = 2.0;
+        let fallback = ["lid".to_string()];
+        let count = |name: &str, density: f64| {
+            channel_rule(&d, &fallback, name, density)
+                .reduce(&speech, 0.0)
+                .len()
+        };
+        let plain = crate::curve::Reduction::default().with_density(2.0);
+        assert_eq!(count("jaw", 1.0), plain.reduce(&speech, 0.0).len());
+        assert_eq!(count("lid", 2.0), plain.reduce(&speech, 0.0).len());
+        assert!(count("jaw", 1.0) > count("lid", 1.0), "the rate adds keys");
     }
 }

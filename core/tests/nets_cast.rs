@@ -207,13 +207,14 @@ fn each_member_gets_the_key_rate_measured_on_its_own_takes() {
         rate.members[1]
     );
 
-    // The keys of who speaks follow that member's rate (rates below 1: the tiny networks' jittery
-    // curves get nearly a rule key every other frame, as many as `keys.min_spacing` allows, so
-    // three times the density gives clearly more keys, not three times as many: 1.3 x at least).
+    // The keys of who speaks follow that member's rate, KeyNet's and the rule's alike (rates
+    // below 1: the tiny networks' jittery curves get nearly a rule key every other frame, as many
+    // as `keys.min_spacing` allows KeyNet, so three times the density gives clearly more keys,
+    // not three times as many: 1.3 x at least).
     let audio = styled_take(51, 8.0, (24.0, 1001), 0.0, ("", &Style::default()))
         .unwrap()
         .audio;
-    let mouth_keys = |members: Vec<f64>, who: &str| -> usize {
+    let mouth_keys = |source: KeySource, members: Vec<f64>, who: &str| -> usize {
         let mut b = bundle.clone();
         let i = b
             .header
@@ -221,7 +222,7 @@ fn each_member_gets_the_key_rate_measured_on_its_own_takes() {
             .iter()
             .position(|p| p.name == "mouth")
             .unwrap();
-        b.header.parts[i].keys_from = KeySource::Keynet;
+        b.header.parts[i].keys_from = source;
         b.header.parts[i].key_rate = Some(KeyRate { all: 1.0, members });
         let model = Model::new(&b, Device::Cpu).unwrap();
         let opts = InferOptions {
@@ -235,20 +236,22 @@ fn each_member_gets_the_key_rate_measured_on_its_own_takes() {
             .map(|c| c.keys.len())
             .sum()
     };
-    let (dense, sparse) = (
-        mouth_keys(vec![0.9, 0.3], "ann"),
-        mouth_keys(vec![0.3, 0.9], "ann"),
-    );
-    assert!(
-        dense as f64 > 1.3 * sparse as f64,
-        "{dense} against {sparse}"
-    );
-    let (dense, sparse) = (
-        mouth_keys(vec![0.3, 0.9], "bob"),
-        mouth_keys(vec![0.9, 0.3], "bob"),
-    );
-    assert!(
-        dense as f64 > 1.3 * sparse as f64,
-        "bob: {dense} against {sparse}"
-    );
+    for source in [KeySource::Keynet, KeySource::Reduction] {
+        let (dense, sparse) = (
+            mouth_keys(source, vec![0.9, 0.3], "ann"),
+            mouth_keys(source, vec![0.3, 0.9], "ann"),
+        );
+        assert!(
+            dense as f64 > 1.3 * sparse as f64,
+            "{source:?}: {dense} against {sparse}"
+        );
+        let (dense, sparse) = (
+            mouth_keys(source, vec![0.3, 0.9], "bob"),
+            mouth_keys(source, vec![0.9, 0.3], "bob"),
+        );
+        assert!(
+            dense as f64 > 1.3 * sparse as f64,
+            "{source:?}, bob: {dense} against {sparse}"
+        );
+    }
 }

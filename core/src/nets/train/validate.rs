@@ -2,9 +2,9 @@
 //! trained, the key file's curves through KeyNet's keys with each slope source.
 
 use super::PartContext;
-use crate::curve::{self, Reduction};
+use crate::curve;
 use crate::formats::settings::{Settings, TangentFilter};
-use crate::infer::{Keying, PartDense, part_keys};
+use crate::infer::{Keying, PartDense, channel_rule, part_keys};
 use crate::metrics::{self, Scores, Series};
 use crate::nets::bundle::{PartHeader, SlopeSource};
 use crate::nets::data::TakeTensors;
@@ -99,12 +99,13 @@ pub(super) fn held_out_metrics(
         })
         .collect();
     let truth = kept(truth);
-    let reduction = Reduction::default();
+    // The rule's keys as the key file would have them (at the part's key rate).
     let dense_series: Vec<Series> = dense
         .values
         .iter()
-        .map(|v| {
-            let keys = reduction.reduce(v, start);
+        .zip(&dense.channels)
+        .map(|(v, name)| {
+            let keys = channel_rule(dense, &header.fallback, name, 1.0).reduce(v, start);
             Series {
                 values: curve::sample(&keys, start, n),
                 key_frames: keys.iter().map(|k| k.frame).collect(),
