@@ -236,22 +236,18 @@ fn each_member_gets_the_key_rate_measured_on_its_own_takes() {
             .map(|c| c.keys.len())
             .sum()
     };
+    // Each member's rate, high then low (the other member's the other way round).
     for source in [KeySource::Keynet, KeySource::Reduction] {
-        let (dense, sparse) = (
-            mouth_keys(source, vec![0.9, 0.3], "ann"),
-            mouth_keys(source, vec![0.3, 0.9], "ann"),
-        );
-        assert!(
-            dense as f64 > 1.3 * sparse as f64,
-            "{source:?}: {dense} against {sparse}"
-        );
-        let (dense, sparse) = (
-            mouth_keys(source, vec![0.3, 0.9], "bob"),
-            mouth_keys(source, vec![0.9, 0.3], "bob"),
-        );
-        assert!(
-            dense as f64 > 1.3 * sparse as f64,
-            "{source:?}, bob: {dense} against {sparse}"
-        );
+        for (who, high, low) in [
+            ("ann", [0.9, 0.3], [0.3, 0.9]),
+            ("bob", [0.3, 0.9], [0.9, 0.3]),
+        ] {
+            let dense = mouth_keys(source, high.to_vec(), who);
+            let sparse = mouth_keys(source, low.to_vec(), who);
+            assert!(
+                dense as f64 > 1.3 * sparse as f64,
+                "{source:?}, {who}: {dense} against {sparse}"
+            );
+        }
     }
 }
