@@ -20,6 +20,7 @@ pub mod key_net;
 pub mod ridge_head;
 pub mod testing;
 pub mod train;
+pub mod turn;
 
 pub use bundle::Bundle;
 pub use config::TrainConfig;

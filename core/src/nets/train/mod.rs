@@ -92,8 +92,10 @@ pub struct TrainInput<'a> {
     pub device: Device,
 }
 
-/// Trains every part of the character and returns the bundle.
+/// Trains every part of the character and returns the bundle; trainings in one process take
+/// turns ([`super::turn`]).
 pub fn train(input: &TrainInput, progress: &mut dyn Progress) -> Result<Bundle> {
+    let _turn = super::turn::take_turn();
     input
         .config
         .validate()
