@@ -7,7 +7,7 @@
 //! `cargo bench -p audio2rig-core --bench cast [-- --seeds 1,2 --takes 3 --seconds 15]`, with
 //! `--one-shot` for that case alone (no cross-validation); `--no-own`, `--no-shared` and
 //! `--no-cast` skip the per-member models, the shared one and the conditioned cast (with the
-//! one-shot case); `--no-member-head` and `--no-key-rate` train without `audio.member_head` or
+//! one-shot case; `--no-one-shot` skips that alone); `--no-member-head` and `--no-key-rate` train without `audio.member_head` or
 //! `keys.fit_rate` (both on by default; `--member-head` is accepted and changes nothing), and
 //! `--member-head-rate K` sets `audio.member_head_rate`. Prints a table per member: key-file
 //! skill, corr, key_f1, and the style statistics amplitude_ratio, amplitude_error and
@@ -40,6 +40,8 @@ struct Args {
     no_shared: bool,
     /// Skip the conditioned cast's cross-validation and the one-shot case after it.
     no_cast: bool,
+    /// Skip the one-shot case after the conditioned cast's cross-validation.
+    no_one_shot: bool,
     /// The config every model trains with (the defaults, less what `--no-member-head` and
     /// `--no-key-rate` switch off).
     config: TrainConfig,
@@ -54,6 +56,7 @@ fn args() -> Args {
         no_own: argv_has("--no-own"),
         no_shared: argv_has("--no-shared"),
         no_cast: argv_has("--no-cast"),
+        no_one_shot: argv_has("--no-one-shot"),
         config: TrainConfig::default(),
     };
     let argv: Vec<String> = std::env::args().collect();
@@ -152,34 +155,34 @@ fn main() {
     if a.one_shot {
         return one_shot(&all, &a);
     }
-    let mut alone = BTreeMap::new();
+    // Each way's rows as soon as its cross-validation ends (a run takes the better part of an
+    // hour).
+    let print = |label: &str, rows: &BTreeMap<String, Scores>| {
+        for (who, _) in MEMBERS {
+            if let Some(scores) = rows.get(who) {
+                println!("{who}: {}", row(label, scores));
+            }
+        }
+    };
     for &(who, _) in MEMBERS.iter().filter(|_| !a.no_own) {
         let own: Vec<Take> = all.iter().filter(|t| t.character == who).cloned().collect();
         let report = cross_validate(&Character::new(who, 24.0), &own, &a);
-        alone.extend(per_member(&report));
+        print("own model", &per_member(&report));
     }
-    let shared = match a.no_shared {
-        true => BTreeMap::new(),
-        false => per_member(&cross_validate(&cast(false), &all, &a)),
-    };
-    let conditioned = match a.no_cast {
-        true => BTreeMap::new(),
-        false => per_member(&cross_validate(&cast(true), &all, &a)),
-    };
-    for (who, _) in MEMBERS {
-        println!("{who}:");
-        if let Some(own) = alone.get(who) {
-            println!("{}", row("own model", own));
-        }
-        if let Some(shared) = shared.get(who) {
-            println!("{}", row("shared, no condition", shared));
-        }
-        if let Some(cast) = conditioned.get(who) {
-            println!("{}", row("cast, conditioned", cast));
-        }
+    if !a.no_shared {
+        print(
+            "shared, no condition",
+            &per_member(&cross_validate(&cast(false), &all, &a)),
+        );
     }
     if !a.no_cast {
-        one_shot(&all, &a);
+        print(
+            "cast, conditioned",
+            &per_member(&cross_validate(&cast(true), &all, &a)),
+        );
+        if !a.no_one_shot {
+            one_shot(&all, &a);
+        }
     }
 }
 

@@ -22,6 +22,10 @@ use crate::nets::dropout::Dropout;
 use crate::nets::features::{self, FeatureNorm};
 use crate::{Error, Result};
 
+mod take_rate;
+pub(crate) use take_rate::density_matching;
+pub use take_rate::ensemble_rate;
+
 /// A loaded model, ready to infer.
 pub struct Model {
     pub header: BundleHeader,
@@ -45,7 +49,8 @@ pub struct PartDense {
     /// differs from `values` (an emotion mix); `None`: it is `values`.
     #[serde(skip)]
     pub neutral_values: Option<Vec<Vec<f64>>>,
-    /// The reduction rule's density for who speaks ([`PartHeader::key_rate`]; 1: none).
+    /// The reduction rule's density for who speaks ([`PartHeader::key_rate`]; 1: none), on an
+    /// ensemble's mean raised to key it as densely as each member's curve ([`ensemble_rate`]).
     pub key_rate: f64,
 }
 
@@ -310,7 +315,7 @@ pub fn cond_tensor(cond: &[Vec<f32>], emotions: usize, device: Device) -> Tensor
 }
 
 /// A part's dense outputs (no gradients): the AudioNet ensemble's mean, with the ridge head's
-/// share where the part has one.
+/// share where the part has one, and the key rate raised for the mean's smoothness.
 pub fn part_dense(
     nets: &PartNets,
     header: &PartHeader,
@@ -322,11 +327,54 @@ pub fn part_dense(
     let _guard = tch::no_grad_guard();
     let outs = nets.audio.outputs_take(features, frames, rate);
     let mut dense = dense_from_outputs(nets, header, &outs, features, frames, cond, rate);
-    if let (Some(blend), Some(head)) = (&header.ridge, &nets.ridge) {
-        let ridge = data::columns(&head.predict(features, frames, rate));
-        blend_ridge(&mut dense, &ridge, blend, &header.fallback);
+    let ridge = match (&header.ridge, &nets.ridge) {
+        (Some(blend), Some(head)) => {
+            Some((blend, data::columns(&head.predict(features, frames, rate))))
+        }
+        _ => None,
+    };
+    if let Some((blend, ridge)) = &ridge {
+        blend_ridge(&mut dense, ridge, blend, &header.fallback);
+    }
+    if header.key_rate.is_some() && outs.len() > 1 {
+        // The rate was measured on the channels that follow the audio, on one member's curve
+        // (blended as the key file's is).
+        let kept: Vec<usize> = (0..dense.channels.len())
+            .filter(|&c| !header.fallback.contains(&dense.channels[c]))
+            .collect();
+        let members: Vec<Vec<Vec<f64>>> = member_rule_curves(nets, header, &outs, cond)
+            .into_iter()
+            .map(|mut curves| {
+                kept.iter()
+                    .map(|&c| {
+                        let mut curve = std::mem::take(&mut curves[c]);
+                        if let Some((blend, ridge)) = &ridge {
+                            let delta = ridge_move(&ridge[c], &curve, blend);
+                            curve.iter_mut().zip(&delta).for_each(|(v, d)| *v += d);
+                        }
+                        curve
+                    })
+                    .collect()
+            })
+            .collect();
+        let mean: Vec<Vec<f64>> = kept
+            .iter()
+            .map(|&c| dense.rule_curves()[c].clone())
+            .collect();
+        dense.key_rate = ensemble_rate(&mean, &members, dense.key_rate);
     }
     dense
+}
+
+/// The ridge blend's move of a curve that follows the audio, from its neutral curve: `share
+/// (ridge - neutral)`, smoothed by `blend.smooth` frames.
+fn ridge_move(ridge: &[f64], neutral: &[f64], blend: &RidgeBlend) -> Vec<f64> {
+    let delta: Vec<f64> = ridge
+        .iter()
+        .zip(neutral)
+        .map(|(r, n)| blend.share * (r - n))
+        .collect();
+    controls::gaussian_smooth(&delta, blend.smooth)
 }
 
 /// Moves the curves that follow the audio by `blend.share` of the way from the neutral curve to
@@ -343,12 +391,7 @@ pub fn blend_ridge(
         if fallback.contains(&dense.channels[ch]) {
             continue;
         }
-        let delta: Vec<f64> = r
-            .iter()
-            .zip(&dense.rule_curves()[ch])
-            .map(|(r, n)| blend.share * (r - n))
-            .collect();
-        let delta = controls::gaussian_smooth(&delta, blend.smooth);
+        let delta = ridge_move(r, &dense.rule_curves()[ch], blend);
         let mut curves = vec![&mut dense.values[ch]];
         if let Some(n) = dense.neutral_values.as_mut() {
             curves.push(&mut n[ch]);
@@ -359,6 +402,26 @@ pub fn blend_ridge(
             }
         }
     }
+}
+
+/// `[member][channel][frame]` each AudioNet's own curve under `cond` with its emotion weights
+/// zeroed (the curve KeyNet and the rule read), in value units.
+fn member_rule_curves(
+    nets: &PartNets,
+    header: &PartHeader,
+    outs: &[AudioOut],
+    cond: &Tensor,
+) -> Vec<Vec<Vec<f64>>> {
+    let fallback = FallbackMask::new(header, cond.device());
+    let calibration = Calibration::new(header, cond.device());
+    let (neutral_cond, _) = emotion_neutral(cond, nets.keys.members);
+    outs.iter()
+        .map(|o| {
+            let v = calibration.apply(o.values(&nets.cvae, &neutral_cond));
+            let v = fallback.apply(v, &neutral_cond).to_kind(Kind::Float);
+            value_units(data::columns(&v), Some(&header.mean), &header.std)
+        })
+        .collect()
 }
 
 /// A part's dense outputs from AudioNet outputs (their mean): the values under `cond`, the

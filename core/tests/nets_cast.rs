@@ -214,6 +214,22 @@ fn each_member_gets_the_key_rate_measured_on_its_own_takes() {
     let audio = styled_take(51, 8.0, (24.0, 1001), 0.0, ("", &Style::default()))
         .unwrap()
         .audio;
+
+    // On a new take the members' mean is keyed more densely than the rate: the rate was fitted on
+    // one member's curve, and the mean of two is smoother (`infer::ensemble_rate`).
+    let model = Model::new(bundle, Device::Cpu).unwrap();
+    let frames = model.frames_for(audio.len());
+    let features = model.features(&audio, frames).unwrap();
+    for (m, who) in ["ann", "bob"].iter().enumerate() {
+        let cond = model.conditions(None, Some(who), 1001, frames).unwrap();
+        let dense = model.dense(&features, frames, &cond);
+        let on_take = dense.iter().find(|d| d.part == "mouth").unwrap().key_rate;
+        let fitted = rate.members[m];
+        assert!(
+            on_take > fitted && on_take <= 2.0 * fitted,
+            "{who}: {on_take:.3} on the take, fitted {fitted:.3}"
+        );
+    }
     let mouth_keys = |source: KeySource, members: Vec<f64>, who: &str| -> usize {
         let mut b = bundle.clone();
         let i = b

@@ -5,7 +5,7 @@
 //! 1s and another on 2s, with the same decoded motion.
 
 use super::PartContext;
-use crate::infer::{PartDense, rule_key_frames};
+use crate::infer::{PartDense, density_matching, rule_key_frames};
 use crate::nets::bundle::{KeyRate, PartHeader};
 use crate::nets::data::TakeTensors;
 
@@ -95,41 +95,18 @@ fn rate_of(held: &[Held], members: usize) -> Option<KeyRate> {
 }
 
 /// The density in [`RANGE`] whose rule keys on `held`'s curves number closest to their truth
-/// keys (bisection on its logarithm: the count rises with the density).
+/// keys.
 fn density_for(held: &[&Held]) -> Option<f64> {
     let truth: usize = held.iter().map(|h| h.truth).sum();
     if truth == 0 {
         return None;
     }
-    let count = |d: f64| -> usize {
+    Some(density_matching(truth, RANGE, 1.0, |d| {
         held.iter()
             .flat_map(|h| rule_key_frames(&h.curves, d))
             .map(|f| f.len())
             .sum()
-    };
-    // The closest count seen, and its density (ties: the first seen, density 1 first).
-    let mut best = (usize::MAX, 1.0);
-    let mut consider = |d: f64| -> usize {
-        let n = count(d);
-        if n.abs_diff(truth) < best.0 {
-            best = (n.abs_diff(truth), d);
-        }
-        n
-    };
-    consider(1.0);
-    let (mut lo, mut hi) = (RANGE.0.ln(), RANGE.1.ln());
-    for end in [lo, hi] {
-        consider(end.exp());
-    }
-    for _ in 0..10 {
-        let mid = 0.5 * (lo + hi);
-        if consider(mid.exp()) < truth {
-            lo = mid;
-        } else {
-            hi = mid;
-        }
-    }
-    Some(best.1)
+    }))
 }
 
 #[cfg(test)]
