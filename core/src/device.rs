@@ -39,8 +39,7 @@ mod tests {
     /// A broken libtorch install shows here first: a tiny network must learn a linear map.
     #[test]
     fn libtorch_trains_a_tiny_network() {
-        let _turn = crate::nets::turn::take_turn();
-        tch::manual_seed(0);
+        let _turn = crate::nets::turn::seeded(0);
         let device = DeviceChoice::Cpu.resolve().unwrap();
         let vs = nn::VarStore::new(device);
         let net = nn::seq()

@@ -96,8 +96,7 @@ impl GruBaseline {
                 "the GRU baseline needs training takes and channels".into(),
             ));
         }
-        let _turn = crate::nets::turn::take_turn();
-        tch::manual_seed(config.seed as i64);
+        let _turn = crate::nets::turn::seeded(config.seed as i64);
         let mut raw = Vec::with_capacity(train.len());
         for t in train {
             raw.push(

@@ -304,8 +304,7 @@ mod tests {
     /// the rest built at once; the standardisation is the population one.
     #[test]
     fn moments_add_and_subtract_to_the_rest_s_normal_equations() {
-        let _turn = crate::nets::turn::take_turn();
-        tch::manual_seed(7);
+        let _turn = crate::nets::turn::seeded(7);
         // Far from zero mean, as raw log-mel is: the centred sums must not lose it.
         let x = Tensor::randn([9000, 6], (Kind::Float, tch::Device::Cpu)) * 2.0 - 6.0;
         let y = x.narrow(1, 0, 2).to_kind(Kind::Double) * 0.5 + 1.0;

@@ -306,8 +306,7 @@ mod tests {
 
     #[test]
     fn members_on_threads_give_what_they_give_one_after_the_other() {
-        let _turn = crate::nets::turn::take_turn();
-        tch::manual_seed(5);
+        let _turn = crate::nets::turn::seeded(5);
         let mut cfg = TrainConfig::tiny().audio;
         cfg.members = 3;
         let vs = nn::VarStore::new(Device::Cpu);

@@ -126,8 +126,7 @@ mod tests {
 
     #[test]
     fn keynet_output_depends_on_the_curve_only_when_it_reads_it() {
-        let _turn = crate::nets::turn::take_turn();
-        tch::manual_seed(3);
+        let _turn = crate::nets::turn::seeded(3);
         let x = Tensor::randn([1, 32 * 4, 80], (Kind::Float, Device::Cpu));
         let a = Tensor::zeros([1, 32, 5], (Kind::Float, Device::Cpu));
         let b = Tensor::randn([1, 32, 5], (Kind::Float, Device::Cpu));
@@ -154,8 +153,7 @@ mod tests {
 
     #[test]
     fn a_cast_keynet_reads_the_member_and_only_the_member_columns() {
-        let _turn = crate::nets::turn::take_turn();
-        tch::manual_seed(4);
+        let _turn = crate::nets::turn::seeded(4);
         let x = Tensor::randn([1, 32 * 4, 80], (Kind::Float, Device::Cpu));
         let curve = Tensor::randn([1, 32, 5], (Kind::Float, Device::Cpu));
         let cfg = TrainConfig::tiny().keys;

@@ -14,3 +14,11 @@ pub fn take_turn() -> MutexGuard<'static, ()> {
     // A training that panicked left nothing to repair: the next one seeds afresh.
     TURN.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
 }
+
+/// [`take_turn`], then libtorch's generator seeded with `seed`: a turn that draws from a seed of
+/// its own from its first number.
+pub fn seeded(seed: i64) -> MutexGuard<'static, ()> {
+    let turn = take_turn();
+    tch::manual_seed(seed);
+    turn
+}
