@@ -115,6 +115,11 @@ impl TrainConfig {
                 return Err(format!("{name}.encoder.dropout must be in [0, 1)"));
             }
         }
+        for (name, aug) in [("audio", &self.audio.augment), ("keys", &self.keys.augment)] {
+            if !(aug.eq.is_finite() && aug.eq >= 0.0) {
+                return Err(format!("{name}.augment.eq must be >= 0, got {}", aug.eq));
+            }
+        }
         let ca = &self.keys.curve_augment;
         if !(ca.smooth >= 0.0 && ca.noise >= 0.0 && (0.0..=1.0).contains(&ca.shrink)) {
             return Err(
@@ -313,6 +318,9 @@ pub struct Augment {
     /// ... and this many frequency masks of up to `freq_mask` bands.
     pub freq_masks: usize,
     pub freq_mask: usize,
+    /// Another microphone: a smooth random response over the bands, three cosines across them
+    /// with weights uniform in +-this (natural-log units; 0.35 ~ +-1.5 dB each); 0: off.
+    pub eq: f64,
 }
 
 impl Default for Augment {
@@ -324,6 +332,7 @@ impl Default for Augment {
             time_mask: 12,
             freq_masks: 2,
             freq_mask: 10,
+            eq: 0.0,
         }
     }
 }
@@ -644,5 +653,9 @@ mod tests {
         c.keys.curve_augment.shrink = 1.5;
         let e = c.validate().unwrap_err();
         assert!(e.contains("keys.curve_augment"), "{e}");
+        let mut c = TrainConfig::default();
+        c.audio.augment.eq = f64::NAN;
+        let e = c.validate().unwrap_err();
+        assert!(e.contains("audio.augment.eq"), "{e}");
     }
 }

@@ -12,7 +12,7 @@ pub(super) fn band_gain(ctx: &PartContext) -> Tensor {
 }
 
 /// Training-time augmentation of normalised features `[batch, len * rate, bands]`: a random gain
-/// (a log-mel offset, `gain_band` per unit of gain), Gaussian noise and SpecAugment masks (masked
+/// (a log-mel offset, `gain_band` per unit of gain), another microphone's response, Gaussian noise and SpecAugment masks (masked
 /// cells read 0, the training mean).
 pub(crate) fn augment(x: &Tensor, aug: &Augment, gain_band: &Tensor, rng: &mut Rng) -> Tensor {
     let size = x.size();
@@ -24,6 +24,10 @@ pub(crate) fn augment(x: &Tensor, aug: &Augment, gain_band: &Tensor, rng: &mut R
             .collect();
         let dev = x.device();
         x = x + Tensor::from_slice(&g).to_device(dev).view([b as i64, 1, 1]) * gain_band;
+    }
+    if aug.eq > 0.0 {
+        let response = microphone(b, f, aug.eq, rng).to_device(x.device());
+        x = x + response * gain_band;
     }
     if aug.noise > 0.0 {
         x = &x + rng.normal(&x) * aug.noise;
@@ -53,6 +57,22 @@ pub(crate) fn augment(x: &Tensor, aug: &Augment, gain_band: &Tensor, rng: &mut R
                 .view([b as i64, 1, f as i64]);
     }
     x
+}
+
+/// `[batch, 1, bands]` log-mel offsets of random microphones: per chunk, three cosines across the
+/// bands (a tilt, a bump, a ripple) weighted uniformly in `+-eq`.
+fn microphone(batch: usize, bands: usize, eq: f64, rng: &mut Rng) -> Tensor {
+    let mut offsets = vec![0f32; batch * bands];
+    for row in offsets.chunks_exact_mut(bands) {
+        let weights: Vec<f64> = (0..3).map(|_| (rng.unit() * 2.0 - 1.0) * eq).collect();
+        for (band, v) in row.iter_mut().enumerate() {
+            let at = std::f64::consts::PI * (band as f64 + 0.5) / bands as f64;
+            *v = (weights.iter().enumerate())
+                .map(|(k, w)| w * (at * (k + 1) as f64).cos())
+                .sum::<f64>() as f32;
+        }
+    }
+    Tensor::from_slice(&offsets).view([batch as i64, 1, bands as i64])
 }
 
 /// KeyNet's training curve: the truth `[batch, len, channels]` (normalised) made to look decoded:
@@ -107,6 +127,40 @@ mod tests {
         (Tensor::arange(frames, (Kind::Float, Device::Cpu)) * 0.7)
             .sin()
             .view([1, frames, 1])
+    }
+
+    #[test]
+    fn a_microphone_shifts_each_chunk_by_a_smooth_curve_over_the_bands_of_its_own() {
+        let aug = Augment {
+            gain: 0.0,
+            noise: 0.0,
+            time_masks: 0,
+            time_mask: 0,
+            freq_masks: 0,
+            freq_mask: 0,
+            eq: 0.35,
+        };
+        let (b, t, f) = (4i64, 6i64, 40i64);
+        let x = Tensor::zeros([b, t, f], (Kind::Float, Device::Cpu));
+        let gain = Tensor::ones([f], (Kind::Float, Device::Cpu));
+        let y = augment(&x, &aug, &gain, &mut Rng(3));
+        let rows: Vec<Vec<f32>> = (0..b)
+            .map(|i| Vec::<f32>::try_from(y.get(i).get(0)).unwrap())
+            .collect();
+        for (i, row) in (0..b).zip(&rows) {
+            // The same offset at every time step of the chunk.
+            let last = Vec::<f32>::try_from(y.get(i).get(t - 1)).unwrap();
+            assert_eq!(row, &last);
+            // Within the three weights' reach, and smooth: neighbouring bands close.
+            assert!(row.iter().all(|v| v.abs() <= 3.0 * 0.35 + 1e-6), "{row:?}");
+            let steps = row.windows(2).map(|w| (w[1] - w[0]).abs());
+            assert!(steps.fold(0f32, f32::max) < 0.1, "{row:?}");
+            assert!(row.iter().any(|v| v.abs() > 0.01), "a response, not flat");
+        }
+        assert_ne!(rows[0], rows[1], "each chunk its own microphone");
+        // Off: the features pass unchanged.
+        let off = Augment { eq: 0.0, ..aug };
+        assert!(augment(&x, &off, &gain, &mut Rng(3)).equal(&x));
     }
 
     #[test]
