@@ -614,6 +614,15 @@ pub fn value_units(cols: Vec<Vec<f64>>, mean: Option<&[f64]>, std: &[f64]) -> Ve
         .collect()
 }
 
+/// The reduction rule's key count at `density` over every channel of `channels`
+/// (`[channel][frame]`, value units).
+pub fn rule_key_count(channels: &[Vec<f64>], density: f64) -> usize {
+    rule_key_frames(channels, density)
+        .iter()
+        .map(Vec::len)
+        .sum()
+}
+
 /// Per channel, the frames the reduction rule at `density` keys on a curve (`[channel][frame]`,
 /// value units).
 pub fn rule_key_frames(channels: &[Vec<f64>], density: f64) -> Vec<Vec<usize>> {

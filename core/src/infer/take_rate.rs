@@ -5,7 +5,7 @@
 //! keys each member's own curve at the fitted rate, and the mean curve is keyed at the density
 //! that gives as many keys.
 
-use super::rule_key_frames;
+use super::rule_key_count;
 
 /// The density in `range` at which `count` (keys, rising with the density) comes closest to
 /// `target`, starting from `start`: secant steps on the logarithms (the rule's count is roughly
@@ -83,17 +83,16 @@ pub fn ensemble_rate(mean: &[Vec<f64>], members: &[Vec<Vec<f64>>], rate: f64) ->
     if members.len() < 2 {
         return rate;
     }
-    let count = |curves: &[Vec<f64>], d: f64| -> usize {
-        rule_key_frames(curves, d).iter().map(Vec::len).sum()
-    };
-    let total: usize = members.iter().map(|m| count(m, rate)).sum();
+    let total: usize = members.iter().map(|m| rule_key_count(m, rate)).sum();
     let target = (total as f64 / members.len() as f64).round() as usize;
     if target == 0 {
         return rate;
     }
     // The mean is smoother than any member, so it wants more density, never much more than
     // the rate's own range allows.
-    density_matching(target, (rate, 2.0 * rate), rate, |d| count(mean, d))
+    density_matching(target, (rate, 2.0 * rate), rate, |d| {
+        rule_key_count(mean, d)
+    })
 }
 
 #[cfg(test)]
@@ -111,9 +110,7 @@ mod tests {
             .collect()
     }
 
-    fn count(curves: &[Vec<f64>], d: f64) -> usize {
-        rule_key_frames(curves, d).iter().map(Vec::len).sum()
-    }
+    use crate::infer::rule_key_count as count;
 
     #[test]
     fn the_search_lands_near_the_target_in_a_few_passes_and_stops_at_the_range() {

@@ -5,7 +5,7 @@
 //! 1s and another on 2s, with the same decoded motion.
 
 use super::PartContext;
-use crate::infer::{PartDense, density_matching, rule_key_frames};
+use crate::infer::{PartDense, density_matching, rule_key_count};
 use crate::nets::bundle::{KeyRate, PartHeader};
 use crate::nets::data::TakeTensors;
 
@@ -102,10 +102,7 @@ fn density_for(held: &[&Held]) -> Option<f64> {
         return None;
     }
     Some(density_matching(truth, RANGE, 1.0, |d| {
-        held.iter()
-            .flat_map(|h| rule_key_frames(&h.curves, d))
-            .map(|f| f.len())
-            .sum()
+        held.iter().map(|h| rule_key_count(&h.curves, d)).sum()
     }))
 }
 
@@ -133,7 +130,7 @@ mod tests {
     }
 
     fn rule_count(h: &Held, d: f64) -> usize {
-        rule_key_frames(&h.curves, d).iter().map(Vec::len).sum()
+        rule_key_count(&h.curves, d)
     }
 
     #[test]
