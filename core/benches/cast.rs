@@ -7,8 +7,9 @@
 //! `cargo bench -p audio2rig-core --bench cast [-- --seeds 1,2 --takes 3 --seconds 15]`, with
 //! `--one-shot` for that case alone (no cross-validation); `--no-own`, `--no-shared` and
 //! `--no-cast` skip the per-member models, the shared one and the conditioned cast (with the
-//! one-shot case; `--no-one-shot` skips that alone); `--no-member-head` and `--no-key-rate` train without `audio.member_head` or
-//! `keys.fit_rate` (both on by default; `--member-head` is accepted and changes nothing), and
+//! one-shot case; `--no-one-shot` skips that alone); `--no-member-head` and `--no-key-rate`
+//! train without `audio.member_head` or `keys.fit_rate` (both on by default; `--member-head` is
+//! accepted and changes nothing), and
 //! `--member-head-rate K` sets `audio.member_head_rate`. Prints a table per member: key-file
 //! skill, corr, key_f1, and the style statistics amplitude_ratio, amplitude_error and
 //! key_count_ratio (docs/design.md, "Metrics"). Synthetic figures: they say the cast keeps styles

@@ -12,8 +12,8 @@ pub(super) fn band_gain(ctx: &PartContext) -> Tensor {
 }
 
 /// Training-time augmentation of normalised features `[batch, len * rate, bands]`: a random gain
-/// (a log-mel offset, `gain_band` per unit of gain), another microphone's response, Gaussian noise and SpecAugment masks (masked
-/// cells read 0, the training mean).
+/// (a log-mel offset, `gain_band` per unit of gain), another microphone's response, Gaussian
+/// noise and SpecAugment masks (masked cells read 0, the training mean).
 pub(crate) fn augment(x: &Tensor, aug: &Augment, gain_band: &Tensor, rng: &mut Rng) -> Tensor {
     let size = x.size();
     let (b, t, f) = (size[0] as usize, size[1] as usize, size[2] as usize);
