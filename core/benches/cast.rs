@@ -10,9 +10,11 @@
 //! one-shot case; `--no-one-shot` skips that alone); `--no-member-head` and `--no-key-rate`
 //! train without `audio.member_head` or `keys.fit_rate` (both on by default; `--member-head` is
 //! accepted and changes nothing), and
-//! `--member-head-rate K` sets `audio.member_head_rate`. Prints a table per member: key-file
-//! skill, corr, key_f1, and the style statistics amplitude_ratio, amplitude_error and
-//! key_count_ratio (docs/design.md, "Metrics"). Synthetic figures: they say the cast keeps styles
+//! `--member-head-rate K`, `--calibrate MODE` and `--calibrate-max-gain G` set
+//! `audio.member_head_rate`, `audio.calibrate` and `audio.calibrate_max_gain`. Prints a table per
+//! member: key-file skill, corr, key_f1, and the style statistics amplitude_ratio,
+//! amplitude_error and key_count_ratio (docs/design.md, "Metrics"), then the amplitude ratio
+//! channel by channel. Synthetic figures: they say the cast keeps styles
 //! apart, nothing about real animation.
 
 use std::collections::BTreeMap;
@@ -66,6 +68,14 @@ fn args() -> Args {
             "--seeds" => a.seeds = w[1].split(',').filter_map(|s| s.parse().ok()).collect(),
             "--takes" => a.takes = w[1].parse().expect("--takes N"),
             "--seconds" => a.seconds = w[1].parse().expect("--seconds S"),
+            "--calibrate" => {
+                a.config.audio.calibrate =
+                    serde_json::from_value(serde_json::Value::String(w[1].clone()))
+                        .expect("--calibrate off|cast|always")
+            }
+            "--calibrate-max-gain" => {
+                a.config.audio.calibrate_max_gain = w[1].parse().expect("--calibrate-max-gain G")
+            }
             "--member-head-rate" => {
                 a.config.audio.member_head_rate = w[1].parse().expect("--member-head-rate K")
             }
@@ -110,14 +120,27 @@ fn takes(n: usize, seconds: f64) -> Vec<Take> {
         .collect()
 }
 
-/// The networks' key-file scores per member, over every fold and seed of `report`.
-fn per_member(report: &cv::CvReport) -> BTreeMap<String, Scores> {
-    let mut by: BTreeMap<String, Vec<Scores>> = BTreeMap::new();
+/// The networks' key-file scores per member, over every fold and seed of `report`, and per
+/// channel its mean amplitude ratio (over the folds where the truth moves).
+fn per_member(report: &cv::CvReport) -> BTreeMap<String, (Scores, BTreeMap<String, f64>)> {
+    let mut by: BTreeMap<String, Vec<&cv::CvRun>> = BTreeMap::new();
     for r in report.runs.iter().filter(|r| r.candidate == MODEL) {
         let member = r.fold.split('/').nth(1).unwrap_or("").to_string();
-        by.entry(member).or_default().push(r.scores);
+        by.entry(member).or_default().push(r);
     }
-    by.into_iter().map(|(m, s)| (m, mean_scores(&s))).collect()
+    by.into_iter()
+        .map(|(m, runs)| {
+            let overall = mean_scores(&runs.iter().map(|r| r.scores).collect::<Vec<_>>());
+            let mut channels: BTreeMap<String, Vec<Scores>> = BTreeMap::new();
+            for (c, s) in runs.iter().flat_map(|r| &r.channels) {
+                channels.entry(c.clone()).or_default().push(*s);
+            }
+            let amplitude = (channels.into_iter())
+                .map(|(c, s)| (c, mean_scores(&s).amplitude_ratio))
+                .collect();
+            (m, (overall, amplitude))
+        })
+        .collect()
 }
 
 fn cross_validate(character: &Character, takes: &[Take], a: &Args) -> cv::CvReport {
@@ -158,10 +181,14 @@ fn main() {
     }
     // Each way's rows as soon as its cross-validation ends (a run takes the better part of an
     // hour).
-    let print = |label: &str, rows: &BTreeMap<String, Scores>| {
+    let print = |label: &str, rows: &BTreeMap<String, (Scores, BTreeMap<String, f64>)>| {
         for (who, _) in MEMBERS {
-            if let Some(scores) = rows.get(who) {
+            if let Some((scores, amplitude)) = rows.get(who) {
                 println!("{who}: {}", row(label, scores));
+                let each: Vec<String> = (amplitude.iter())
+                    .map(|(c, a)| format!("{c} {a:.2}"))
+                    .collect();
+                println!("{who}:     amplitude per channel: {}", each.join(", "));
             }
         }
     };

@@ -56,6 +56,9 @@ pub struct CvRun {
     pub seed: Option<u64>,
     pub scores: Scores,
     pub parts: BTreeMap<String, Scores>,
+    /// Per channel (runs from before have none).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub channels: BTreeMap<String, Scores>,
     /// Training wall seconds (the networks).
     pub seconds: Option<f64>,
 }
@@ -336,6 +339,7 @@ fn score_run(
         seed,
         scores: report.overall,
         parts: report.parts,
+        channels: report.channels,
         seconds,
     }
 }

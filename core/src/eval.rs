@@ -71,6 +71,8 @@ pub struct CandidateReport {
     pub name: String,
     pub overall: Scores,
     pub parts: BTreeMap<String, Scores>,
+    /// Per judged channel: the style statistics (amplitude, key count) channel by channel.
+    pub channels: BTreeMap<String, Scores>,
     /// Moving channels the candidate does not animate (scored as held at the training mean).
     pub missing_channels: Vec<String>,
 }
@@ -161,6 +163,15 @@ impl<'a> Judge<'a> {
                 (part, metrics::score(&pick(&truth), &pick(&pred), &m))
             })
             .collect();
+        let channels = (self.channels.iter().enumerate())
+            .map(|(i, c)| {
+                let one = |v: &[Series]| [v[i].clone()];
+                (
+                    c.clone(),
+                    metrics::score(&one(&truth), &one(&pred), &[means[i]]),
+                )
+            })
+            .collect();
         let missing_channels = self
             .channels
             .iter()
@@ -171,6 +182,7 @@ impl<'a> Judge<'a> {
             name: candidate.name.clone(),
             overall,
             parts,
+            channels,
             missing_channels,
         }
     }

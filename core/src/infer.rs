@@ -413,7 +413,7 @@ fn member_rule_curves(
     cond: &Tensor,
 ) -> Vec<Vec<Vec<f64>>> {
     let fallback = FallbackMask::new(header, cond.device());
-    let calibration = Calibration::new(header, cond.device());
+    let calibration = Calibration::new(header, nets, cond);
     let (neutral_cond, _) = emotion_neutral(cond, nets.keys.members);
     outs.iter()
         .map(|o| {
@@ -437,7 +437,7 @@ pub fn dense_from_outputs(
 ) -> PartDense {
     let _guard = tch::no_grad_guard();
     let fallback = FallbackMask::new(header, cond.device());
-    let calibration = Calibration::new(header, cond.device());
+    let calibration = Calibration::new(header, nets, cond);
     let audio_values = |c: &Tensor| calibration.apply(mean_values(outs, &nets.cvae, c));
     let values = fallback.apply(audio_values(cond), cond);
     let (neutral_cond, neutral) = emotion_neutral(cond, nets.keys.members);
@@ -484,20 +484,24 @@ pub fn dense_from_outputs(
 }
 
 /// The per-channel affine map of the audio's normalised values fit on the held-out takes
-/// (`PartHeader::calibration`).
+/// (`PartHeader::calibration`), a cast member's own where it speaks.
 struct Calibration {
     /// `[1, channels]` offsets and gains; None: the identity.
     map: Option<(Tensor, Tensor)>,
 }
 
 impl Calibration {
-    fn new(header: &PartHeader, device: Device) -> Self {
-        let c = header.calibration.len() as i64;
+    fn new(header: &PartHeader, nets: &PartNets, cond: &Tensor) -> Self {
+        let lines = condition::speaker(cond, nets.keys.members)
+            .and_then(|m| header.member_calibration.get(m))
+            .unwrap_or(&header.calibration);
+        let c = lines.len() as i64;
         if c == 0 || c != header.channels.len() as i64 {
             return Calibration { map: None };
         }
+        let device = cond.device();
         let column = |i: usize| -> Tensor {
-            let v: Vec<f32> = header.calibration.iter().map(|p| p[i] as f32).collect();
+            let v: Vec<f32> = lines.iter().map(|p| p[i] as f32).collect();
             Tensor::from_slice(&v).view([1, c]).to_device(device)
         };
         Calibration {

@@ -9,8 +9,9 @@ use audio2rig_core::character::{Cast, Character};
 use audio2rig_core::dataset::Take;
 use audio2rig_core::infer::{InferOptions, Model};
 use audio2rig_core::nets::bundle::{KeyRate, KeySource};
-use audio2rig_core::nets::testing::styled_take;
-use audio2rig_core::nets::{Bundle, Silent, TrainConfig, TrainInput, train};
+use audio2rig_core::nets::config::Calibrate;
+use audio2rig_core::nets::testing::{styled_take, train_on_cpu};
+use audio2rig_core::nets::{Bundle, TrainConfig};
 use audio2rig_core::synthetic::{ANN, BOB, Style};
 use tch::Device;
 
@@ -44,22 +45,22 @@ fn takes() -> Vec<Take> {
 
 fn trained() -> &'static Bundle {
     static BUNDLE: OnceLock<Bundle> = OnceLock::new();
-    BUNDLE.get_or_init(|| {
-        let (takes, character) = (takes(), cast());
-        let mut config = TrainConfig::tiny();
-        config.threads = 1;
-        config.audio.members = 2;
-        let input = TrainInput {
-            character: &character,
-            takes: &takes,
-            publish_sha256: vec!["0".repeat(64); takes.len()],
-            validation: None,
-            config,
-            parent: None,
-            device: Device::Cpu,
-        };
-        train(&input, &mut Silent).unwrap()
-    })
+    BUNDLE.get_or_init(|| train_cast(Calibrate::Off))
+}
+
+/// The cast trained with a calibration line per member (`audio.calibrate` = cast).
+fn calibrated() -> &'static Bundle {
+    static BUNDLE: OnceLock<Bundle> = OnceLock::new();
+    BUNDLE.get_or_init(|| train_cast(Calibrate::Cast))
+}
+
+fn train_cast(calibrate: Calibrate) -> Bundle {
+    let (takes, character) = (takes(), cast());
+    let mut config = TrainConfig::tiny();
+    config.threads = 1;
+    config.audio.members = 2;
+    config.audio.calibrate = calibrate;
+    train_on_cpu(&character, &takes, config).unwrap()
 }
 
 /// The jaw's peak-to-peak range keyed from a new synthetic shot's audio, for `who`.
@@ -266,4 +267,77 @@ fn each_member_gets_the_key_rate_measured_on_its_own_takes() {
             );
         }
     }
+}
+
+#[test]
+fn each_member_is_calibrated_on_its_own_held_out_takes() {
+    assert!(
+        trained()
+            .header
+            .parts
+            .iter()
+            .all(|p| p.calibration.is_empty() && p.member_calibration.is_empty())
+    );
+    let bundle = calibrated();
+    let mouth = bundle
+        .header
+        .parts
+        .iter()
+        .position(|p| p.name == "mouth")
+        .unwrap();
+    let header = &bundle.header.parts[mouth];
+    let lines = &header.member_calibration;
+    assert_eq!(lines.len(), 2, "a line per member");
+    let max = bundle.header.config.audio.calibrate_max_gain;
+    for l in lines.iter().chain([&header.calibration]) {
+        assert_eq!(l.len(), header.channels.len());
+        assert!(l.iter().all(|[_, g]| (0.0..=max).contains(g)), "{l:?}");
+    }
+    // Fitted on different takes: ann's jaw line is not bob's.
+    let jaw = header
+        .channels
+        .iter()
+        .position(|c| c == "jaw_ctrl.translateY")
+        .unwrap();
+    assert_ne!(lines[0][jaw], lines[1][jaw]);
+
+    // Who speaks gets their own line: ann's jaw held still (gain 0) leaves bob's keys alone.
+    let audio = styled_take(52, 8.0, (24.0, 1001), 0.0, ("", &Style::default()))
+        .unwrap()
+        .audio;
+    let mut still = bundle.clone();
+    still.header.parts[mouth].member_calibration[0][jaw] = [0.5, 0.0];
+    let (model, still) = (
+        Model::new(bundle, Device::Cpu).unwrap(),
+        Model::new(&still, Device::Cpu).unwrap(),
+    );
+    assert!(jaw_range(&still, &audio, "ann") < 1e-9);
+    assert!(jaw_range(&model, &audio, "ann") > 1e-3);
+    assert_eq!(
+        jaw_range(&still, &audio, "bob"),
+        jaw_range(&model, &audio, "bob")
+    );
+}
+
+#[test]
+fn a_hostile_calibration_is_refused() {
+    let bundle = calibrated();
+    let refused = |edit: &dyn Fn(&mut Bundle)| {
+        let mut b = bundle.clone();
+        edit(&mut b);
+        Bundle::from_bytes(&b.to_bytes().unwrap())
+            .unwrap_err()
+            .to_string()
+    };
+    let edits: [&dyn Fn(&mut Bundle); 4] = [
+        &|b| b.header.parts[0].member_calibration[1][0][1] = 1e6,
+        &|b| b.header.parts[0].member_calibration[0][0][0] = 2e3,
+        &|b| b.header.parts[0].member_calibration.push(Vec::new()),
+        &|b| b.header.parts[0].calibration[0][1] = -1.0,
+    ];
+    for edit in edits {
+        let msg = refused(edit);
+        assert!(msg.contains("its calibration is not"), "{msg}");
+    }
+    Bundle::from_bytes(&bundle.to_bytes().unwrap()).expect("the trained bundle reads back");
 }

@@ -13,8 +13,8 @@ use audio2rig_core::formats::settings::{
 use audio2rig_core::infer::{InferOptions, Keying, Model};
 use audio2rig_core::nets::bundle::KeySource;
 use audio2rig_core::nets::config::Schedule;
-use audio2rig_core::nets::testing::synthetic_take;
-use audio2rig_core::nets::{Bundle, Silent, TrainConfig, TrainInput, train};
+use audio2rig_core::nets::testing::{synthetic_take, train_on_cpu};
+use audio2rig_core::nets::{Bundle, TrainConfig};
 use tch::Device;
 
 const START: i64 = 1001;
@@ -35,19 +35,7 @@ fn model() -> MutexGuard<'static, (Model, Vec<f32>)> {
         // 6 epochs and 2 members both were down to the seed: 2 of 6 seeds passed; now 5 of 6).
         config.audio.schedule = Schedule::short(20);
         config.audio.members = 4;
-        let bundle: Bundle = train(
-            &TrainInput {
-                character: &character,
-                takes: &takes,
-                publish_sha256: vec![String::new(); takes.len()],
-                validation: None,
-                config,
-                parent: None,
-                device: Device::Cpu,
-            },
-            &mut Silent,
-        )
-        .unwrap();
+        let bundle: Bundle = train_on_cpu(&character, &takes, config).unwrap();
         // Held-out audio the model never heard.
         let audio = synthetic_take(99, 10.0, 24.0, START, 0.0).unwrap().audio;
         Mutex::new((Model::new(&bundle, Device::Cpu).unwrap(), audio))

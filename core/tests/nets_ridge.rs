@@ -11,8 +11,8 @@ use audio2rig_core::curve;
 use audio2rig_core::formats::settings::{EmotionSpec, Settings};
 use audio2rig_core::infer::{InferOptions, Keying, Model};
 use audio2rig_core::metrics;
-use audio2rig_core::nets::testing::synthetic_take;
-use audio2rig_core::nets::{Bundle, Silent, TrainConfig, TrainInput, train};
+use audio2rig_core::nets::testing::{synthetic_take, train_on_cpu};
+use audio2rig_core::nets::{Bundle, TrainConfig};
 use tch::Device;
 
 const START: i64 = 1001;
@@ -31,16 +31,7 @@ fn trained() -> MutexGuard<'static, (Bundle, Vec<f32>)> {
         let mut config = TrainConfig::tiny();
         config.threads = 1;
         config.audio.ridge_share = SHARE;
-        let input = TrainInput {
-            character: &character,
-            takes: &takes,
-            publish_sha256: vec!["0".repeat(64); takes.len()],
-            validation: None,
-            config,
-            parent: None,
-            device: Device::Cpu,
-        };
-        let bundle = train(&input, &mut Silent).unwrap();
+        let bundle = train_on_cpu(&character, &takes, config).unwrap();
         let audio = synthetic_take(24, 4.0, 24.0, START, 0.0).unwrap().audio;
         Mutex::new((bundle, audio))
     });

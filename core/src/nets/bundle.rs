@@ -24,7 +24,7 @@ use sha2::{Digest, Sha256};
 use tch::{Device, nn};
 
 use super::audio_net::AudioEnsemble;
-use super::config::TrainConfig;
+use super::config::{MAX_CALIBRATION_GAIN, TrainConfig};
 use super::cvae::Cvae;
 use super::features::FeatureNorm;
 use super::key_net::KeyNet;
@@ -153,6 +153,10 @@ pub struct PartHeader {
     /// v`), fit on the members' held-out takes (`audio.calibrate`); empty: none.
     #[serde(default)]
     pub calibration: Vec<[f64; 2]>,
+    /// In a conditioned cast, per member (the cast's order) its own lines, fit on its held-out
+    /// takes; they replace `calibration` where that member speaks. Empty: none.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub member_calibration: Vec<Vec<[f64; 2]>>,
     /// The animators' key rate (`keys.fit_rate`): the reduction rule's density at which its key
     /// count on the decoded curves matched the truth's on the held-out takes. The key file keys
     /// with the rule at this density (times the artist's), or KeyNet as many. `None` (bundles
@@ -611,15 +615,22 @@ fn check_header(h: &BundleHeader) -> std::result::Result<(), String> {
                 ));
             }
         }
-        if !p.calibration.is_empty()
-            && (p.calibration.len() != p.channels.len()
-                || p.calibration
-                    .iter()
-                    .flatten()
-                    .any(|x| !x.is_finite() || x.abs() > 1e3))
+        let lines = |m: &Vec<[f64; 2]>| {
+            m.len() == p.channels.len()
+                && m.iter().all(|[offset, gain]| {
+                    offset.is_finite()
+                        && offset.abs() <= 1e3
+                        && (0.0..=MAX_CALIBRATION_GAIN).contains(gain)
+                })
+        };
+        let members = h.character.conditioned_members().len();
+        if (!p.calibration.is_empty() && !lines(&p.calibration))
+            || !(p.member_calibration.is_empty() || p.member_calibration.len() == members)
+            || !p.member_calibration.iter().all(lines)
         {
             return Err(format!(
-                "header part {:?}: its calibration is not {} finite [offset, gain] pairs",
+                "header part {:?}: its calibration is not {} finite [offset, gain] pairs (gains \
+                 within 0-{MAX_CALIBRATION_GAIN}), once and per member of its {members}",
                 p.name,
                 p.channels.len()
             ));

@@ -90,6 +90,12 @@ impl TrainConfig {
                  {head_rate}"
             ));
         }
+        let gain = self.audio.calibrate_max_gain;
+        if !(1.0..=MAX_CALIBRATION_GAIN).contains(&gain) {
+            return Err(format!(
+                "audio.calibrate_max_gain must be within 1-{MAX_CALIBRATION_GAIN}, got {gain}"
+            ));
+        }
         let rate = self.features.rate;
         if !(rate.is_power_of_two() && (1..=16).contains(&rate)) {
             return Err(format!(
@@ -396,10 +402,15 @@ pub struct AudioNetConfig {
     /// keys. (Correlation, not skill: a channel the audio drives but whose held-out amplitude is
     /// off scores a negative skill, and still moves with the speech.)
     pub fallback_corr: f64,
-    /// Fit, per channel, the least-squares line from the ensemble's curve to the truth on the
-    /// members' held-out takes (pooled; the gain held within 0-1: it only shrinks motion the
-    /// audio over-predicts), and apply it at inference.
-    pub calibrate: bool,
+    /// Where to fit, per channel, the least-squares line from the ensemble's curve to the truth
+    /// on the members' held-out takes, applied at inference (`PartHeader::calibration`). Configs
+    /// from before read `false` (off) and `true` (always).
+    pub calibrate: Calibrate,
+    /// The largest gain a calibration line may take (its least is 0): 1 only shrinks motion the
+    /// audio over-predicts; above, it may also undo the networks' regression towards the mean.
+    /// Within 1-`MAX_CALIBRATION_GAIN`; configs from before read 1.
+    #[serde(default = "one_f64")]
+    pub calibrate_max_gain: f64,
     /// The share of a ridge regression in the curve (`PartHeader::ridge`; docs/networks.md,
     /// "Ridge blend"), within 0-1; 0: no ridge head. Bundles from before read 0.
     #[serde(default)]
@@ -409,6 +420,43 @@ pub struct AudioNetConfig {
     /// Bundles from before read 0.
     #[serde(default)]
     pub ridge_smooth: f64,
+}
+
+/// [`AudioNetConfig::calibrate`].
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Calibrate {
+    #[default]
+    Off,
+    /// In a conditioned cast, a line per member from its own held-out takes (a member no
+    /// held-out take had gets the pooled line); elsewhere none.
+    Cast,
+    /// A line over every held-out take, and per member in a conditioned cast.
+    Always,
+}
+
+impl<'de> Deserialize<'de> for Calibrate {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        #[derive(Deserialize)]
+        #[serde(rename_all = "lowercase")]
+        enum Named {
+            Off,
+            Cast,
+            Always,
+        }
+        // Configs written before the cast mode hold a bool.
+        #[derive(Deserialize)]
+        #[serde(untagged)]
+        enum Wire {
+            Bool(bool),
+            Named(Named),
+        }
+        Ok(match Wire::deserialize(d)? {
+            Wire::Bool(false) | Wire::Named(Named::Off) => Calibrate::Off,
+            Wire::Named(Named::Cast) => Calibrate::Cast,
+            Wire::Bool(true) | Wire::Named(Named::Always) => Calibrate::Always,
+        })
+    }
 }
 
 /// How a part's values come from AudioNet: always with the emotion condition acting through the
@@ -437,6 +485,8 @@ fn one_f64() -> f64 {
 
 /// The largest `audio.member_head_rate`.
 pub const MAX_MEMBER_HEAD_RATE: f64 = 100.0;
+/// The largest `audio.calibrate_max_gain` (and gain a bundle's calibration may hold).
+pub const MAX_CALIBRATION_GAIN: f64 = 4.0;
 
 impl Default for AudioNetConfig {
     fn default() -> Self {
@@ -467,7 +517,8 @@ impl Default for AudioNetConfig {
             member_head: true,
             member_head_rate: 10.0,
             fallback_corr: 0.1,
-            calibrate: false,
+            calibrate: Calibrate::Off,
+            calibrate_max_gain: 2.0,
             // FACEGOOD's CV, seeds 1 and 2, every share and smoothing on the same trained
             // networks (docs/experiments.md, "Ridge blend"): 0.5 of the way to ridge, the move
             // smoothed by 3 frames, is where every fold of both seeds beats ridge (the worst by
@@ -622,6 +673,43 @@ mod tests {
         old.as_object_mut().unwrap().remove("curve_input");
         let read: KeyNetConfig = serde_json::from_value(old).unwrap();
         assert!(!read.curve_input);
+    }
+
+    #[test]
+    fn configs_from_before_read_their_calibration_as_it_was() {
+        let read = |calibrate: serde_json::Value, gain: bool| -> AudioNetConfig {
+            let mut v = serde_json::to_value(AudioNetConfig::default()).unwrap();
+            let o = v.as_object_mut().unwrap();
+            o.insert("calibrate".into(), calibrate);
+            if !gain {
+                o.remove("calibrate_max_gain");
+            }
+            serde_json::from_value(v).unwrap()
+        };
+        let old = read(false.into(), false);
+        assert_eq!(
+            (old.calibrate, old.calibrate_max_gain),
+            (Calibrate::Off, 1.0)
+        );
+        assert_eq!(read(true.into(), false).calibrate, Calibrate::Always);
+        let new = read("cast".into(), true);
+        assert_eq!(new.calibrate, Calibrate::Cast);
+        assert_eq!(
+            new.calibrate_max_gain,
+            AudioNetConfig::default().calibrate_max_gain
+        );
+        let v = serde_json::to_value(Calibrate::Always).unwrap();
+        assert_eq!(v, "always");
+        assert!(serde_json::from_value::<Calibrate>("sometimes".into()).is_err());
+        for bad in [0.5, f64::NAN, MAX_CALIBRATION_GAIN + 1.0] {
+            let mut c = TrainConfig::default();
+            c.audio.calibrate_max_gain = bad;
+            assert!(
+                c.validate()
+                    .is_err_and(|e| e.contains("calibrate_max_gain")),
+                "{bad}"
+            );
+        }
     }
 
     #[test]

@@ -1,9 +1,28 @@
 //! SYNTHETIC takes for tests, benchmarks and the demo (see [`crate::synthetic`]).
 
+use tch::Device;
+
+use super::{Bundle, Silent, TrainConfig, TrainInput, train};
 use crate::Result;
 use crate::audio::Audio;
+use crate::character::Character;
 use crate::dataset::Take;
 use crate::synthetic::{self, SAMPLE_RATE, Style};
+
+/// Trains `character` on `takes` from scratch on the CPU, silently, with no validation take and
+/// placeholder publish hashes (a test's or benchmark's model, not a show's).
+pub fn train_on_cpu(character: &Character, takes: &[Take], config: TrainConfig) -> Result<Bundle> {
+    let input = TrainInput {
+        character,
+        takes,
+        publish_sha256: vec!["0".repeat(64); takes.len()],
+        validation: None,
+        config,
+        parent: None,
+        device: Device::Cpu,
+    };
+    train(&input, &mut Silent)
+}
 
 /// A synthetic shot as a take (animator keys and samples; `sadness` in 0..1 labels it `sad`).
 pub fn synthetic_take(

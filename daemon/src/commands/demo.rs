@@ -402,6 +402,7 @@ fn as_cv_report(report: &EvalReport, key_path: &Path) -> CvReport {
             seed: None,
             scores: c.overall,
             parts: c.parts.clone(),
+            channels: c.channels.clone(),
             seconds: None,
         })
         .collect();

@@ -8,6 +8,7 @@
 #![allow(clippy::assign_op_pattern)]
 
 mod augment;
+mod calibration;
 mod concurrent;
 mod fit;
 mod key_rate;

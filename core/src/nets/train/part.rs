@@ -12,6 +12,7 @@ use std::collections::BTreeMap;
 
 use tch::{Kind, Tensor};
 
+use super::calibration::calibrate;
 use super::fit::{FitPlan, fit};
 use super::key_rate::{fit_key_rate, member_of, rate_message};
 use super::losses::normalised_skill;
@@ -89,6 +90,7 @@ pub(super) fn train_part(
         fallback: Vec::new(),
         poses: Some(poses),
         calibration: Vec::new(),
+        member_calibration: Vec::new(),
         key_rate: None,
         ridge: None,
         metrics: PartMetrics {
@@ -340,61 +342,6 @@ fn emotion_poses(
     }
 }
 
-/// Fits `header.calibration` on the held-out curves (value units, pooled over the takes) and
-/// applies it to them: per channel that follows the audio, the least-squares line from the curve
-/// to the truth with its gain held within 0-1. The held-out scores after it are in-sample for
-/// these two numbers per channel.
-fn calibrate(
-    header: &mut PartHeader,
-    dense: &mut [PartDense],
-    tensors: &[TakeTensors],
-    holdouts: &[usize],
-) {
-    let mut map = Vec::with_capacity(header.channels.len());
-    for (ch, name) in header.channels.iter().enumerate() {
-        if header.fallback.contains(name) {
-            map.push([0.0, 1.0]);
-            continue;
-        }
-        let pred: Vec<f64> = dense
-            .iter()
-            .flat_map(|d| d.values[ch].iter().copied())
-            .collect();
-        let truth: Vec<f64> = holdouts
-            .iter()
-            .flat_map(|&h| tensors[h].raw[ch].iter().copied())
-            .collect();
-        let (offset, gain) = shrinking_line(&pred, &truth);
-        for d in dense.iter_mut() {
-            for v in &mut d.values[ch] {
-                *v = offset + gain * *v;
-            }
-        }
-        // In normalised units: (offset + gain * (mean + std * v) - mean) / std.
-        let (m, s) = (header.mean[ch], header.std[ch]);
-        map.push([(offset + (gain - 1.0) * m) / s, gain]);
-    }
-    header.calibration = map;
-}
-
-/// The least-squares line `truth ~ offset + gain * pred` with the gain held within 0-1 (the
-/// offset refit for it); a still `pred` keeps gain 1.
-fn shrinking_line(pred: &[f64], truth: &[f64]) -> (f64, f64) {
-    let (mp, mt) = (metrics::mean(pred), metrics::mean(truth));
-    let (mut cov, mut var) = (0.0, 0.0);
-    for (p, t) in pred.iter().zip(truth) {
-        cov += (p - mp) * (t - mt);
-        var += (p - mp).powi(2);
-    }
-    // A still prediction (up to rounding) has no line to fit.
-    let gain = if var > 1e-12 * pred.len() as f64 {
-        (cov / var).clamp(0.0, 1.0)
-    } else {
-        1.0
-    };
-    (mt - gain * mp, gain)
-}
-
 /// Scores the part on the members' held-out takes (member k's curves on its own held-out take),
 /// decides which channels fall back to the emotion pose, which slopes the key file takes, and
 /// records the metrics the gate reads.
@@ -430,9 +377,7 @@ fn score_held_out(
         .collect();
     header.metrics.channel_skill = channel_skill;
     header.metrics.channel_corr = channel_corr;
-    if ctx.config.audio.calibrate {
-        calibrate(header, &mut dense, tensors, holdouts);
-    }
+    calibrate(ctx, header, &mut dense, tensors, holdouts);
     header.ridge = fit_ridge_blend(ctx, nets, header, &mut dense, tensors, holdouts)?;
     if let Some(m) = ridge_message(ctx, header.ridge.as_ref()) {
         progress.message(&m);
@@ -603,35 +548,4 @@ fn fallback_message(ctx: &PartContext, header: &PartHeader) -> String {
         ctx.config.audio.fallback_corr,
         if all { "it holds" } else { "they hold" },
     )
-}
-
-#[cfg(test)]
-mod tests {
-    use super::shrinking_line;
-
-    #[test]
-    fn the_calibration_line_shrinks_overshoot_and_never_amplifies() {
-        // The prediction moves twice as much as the truth, around an offset: gain 1/2.
-        let truth: Vec<f64> = (0..50).map(|i| (i as f64 * 0.3).sin()).collect();
-        let pred: Vec<f64> = truth.iter().map(|t| 0.4 + 2.0 * t).collect();
-        let (offset, gain) = shrinking_line(&pred, &truth);
-        assert!(
-            (gain - 0.5).abs() < 1e-9 && (offset + 0.2).abs() < 1e-9,
-            "{offset} {gain}"
-        );
-        // Too little motion is left alone (gain 1, the mean moved onto the truth's).
-        let small: Vec<f64> = truth.iter().map(|t| 1.0 + 0.5 * t).collect();
-        let (offset, gain) = shrinking_line(&small, &truth);
-        assert_eq!(gain, 1.0);
-        assert!((offset - (metrics_mean(&truth) - metrics_mean(&small))).abs() < 1e-9);
-        // Anti-correlated: gain 0, the truth's mean.
-        let anti: Vec<f64> = truth.iter().map(|t| -t).collect();
-        assert_eq!(shrinking_line(&anti, &truth).1, 0.0);
-        // A still prediction: gain 1.
-        assert_eq!(shrinking_line(&[0.3; 10], &truth[..10]).1, 1.0);
-    }
-
-    fn metrics_mean(v: &[f64]) -> f64 {
-        crate::metrics::mean(v)
-    }
 }
