@@ -10,8 +10,9 @@
 //! one-shot case; `--no-one-shot` skips that alone); `--no-member-head` and `--no-key-rate`
 //! train without `audio.member_head` or `keys.fit_rate` (both on by default; `--member-head` is
 //! accepted and changes nothing), and
-//! `--member-head-rate K`, `--calibrate MODE` and `--calibrate-max-gain G` set
-//! `audio.member_head_rate`, `audio.calibrate` and `audio.calibrate_max_gain`. Prints a table per
+//! `--member-head-rate K`, `--calibrate MODE`, `--calibrate-max-gain G` and `--fallback-z Z` set
+//! `audio.member_head_rate`, `audio.calibrate`, `audio.calibrate_max_gain` and
+//! `audio.fallback_z`. Prints a table per
 //! member: key-file skill, corr, key_f1, and the style statistics amplitude_ratio,
 //! amplitude_error and key_count_ratio (docs/design.md, "Metrics"), then the amplitude ratio
 //! channel by channel. Synthetic figures: they say the cast keeps styles
@@ -76,6 +77,7 @@ fn args() -> Args {
             "--calibrate-max-gain" => {
                 a.config.audio.calibrate_max_gain = w[1].parse().expect("--calibrate-max-gain G")
             }
+            "--fallback-z" => a.config.audio.fallback_z = w[1].parse().expect("--fallback-z Z"),
             "--member-head-rate" => {
                 a.config.audio.member_head_rate = w[1].parse().expect("--member-head-rate K")
             }

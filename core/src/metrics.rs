@@ -210,6 +210,37 @@ pub fn pearson(a: &[f64], b: &[f64]) -> f64 {
     }
 }
 
+/// Lags the effective sample size sums over at most (about 20 s at 24 fps): motion slower than
+/// that rests on a handful of samples whatever the sum's length.
+const MAX_LAG: usize = 512;
+
+/// How many independent samples the Pearson correlation of two autocorrelated series rests on
+/// (Bretherton et al. 1999, eq. 30): N / (1 + 2 sum_k ra(k) rb(k)), over lags up to N/4 (at most
+/// `MAX_LAG`), with the biased autocorrelation. Speech-driven motion, which forgets itself within
+/// a syllable, keeps hundreds of samples a minute; a slow drift keeps a few, so chance alone
+/// gives it a large correlation. Within 2..=N; N for a constant series.
+pub fn effective_samples(a: &[f64], b: &[f64]) -> f64 {
+    let n = a.len().min(b.len());
+    let (ra, rb) = (autocorrelation(&a[..n]), autocorrelation(&b[..n]));
+    let (Some(ra), Some(rb)) = (ra, rb) else {
+        return n as f64;
+    };
+    let sum: f64 = ra.iter().zip(&rb).map(|(x, y)| x * y).sum();
+    (n as f64 / (1.0 + 2.0 * sum)).clamp(2.0_f64.min(n as f64), n as f64)
+}
+
+/// The biased autocorrelation at lags 1..=min(N/4, MAX_LAG); none for a constant series.
+fn autocorrelation(v: &[f64]) -> Option<Vec<f64>> {
+    let m = mean(v);
+    let d: Vec<f64> = v.iter().map(|x| x - m).collect();
+    let var: f64 = d.iter().map(|x| x * x).sum();
+    (var > 0.0).then(|| {
+        (1..=(v.len() / 4).min(MAX_LAG))
+            .map(|k| d.iter().zip(&d[k..]).map(|(x, y)| x * y).sum::<f64>() / var)
+            .collect()
+    })
+}
+
 /// F1 of `matched` keys out of `predicted` and `truth` keys (NaN when there are none at all).
 pub fn key_f1(matched: usize, predicted: usize, truth: usize) -> f64 {
     if matched == 0 {
@@ -278,6 +309,37 @@ mod tests {
         assert!(!old.contains("amplitude"), "{old}");
         let back: Scores = serde_json::from_str(&old).unwrap();
         assert!(back.amplitude_ratio.is_nan() && back.amplitude_error.is_nan());
+    }
+
+    #[test]
+    fn a_slow_drift_rests_on_few_samples_and_noise_on_all() {
+        // A deterministic white noise (xorshift), 360 frames: 15 s at 24 fps.
+        let mut x = 0x9E37_79B9_7F4A_7C15_u64;
+        let mut noise = || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            (x >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        let (a, b): (Vec<f64>, Vec<f64>) = (0..360).map(|_| (noise(), noise())).unzip();
+        let n = effective_samples(&a, &b);
+        assert!(
+            (250.0..=360.0).contains(&n),
+            "white noise keeps most samples: {n}"
+        );
+        // Two sines of the synthetic lid's 2.3 s period, of other phases.
+        let sine = |phase: f64| -> Vec<f64> {
+            (0..360)
+                .map(|i| (std::f64::consts::TAU * i as f64 / 24.0 / 2.3 + phase).sin())
+                .collect()
+        };
+        let n = effective_samples(&sine(0.0), &sine(1.7));
+        assert!((2.0..10.0).contains(&n), "a slow sine keeps a handful: {n}");
+        // ... where their correlation is large by chance alone.
+        assert!(pearson(&sine(0.0), &sine(1.2)).abs() > 0.3);
+        // One slow series against noise: the noise's short memory leaves most samples.
+        assert!(effective_samples(&sine(0.0), &a) > 100.0);
+        assert_eq!(effective_samples(&[0.5; 40], &a[..40]), 40.0);
     }
 
     fn series(values: &[f64], keys: &[f64]) -> Series {

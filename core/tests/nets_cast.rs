@@ -93,7 +93,7 @@ fn each_member_is_keyed_in_its_own_style_and_scored_on_its_own() {
     let bundle = trained();
     let h = &bundle.header;
     assert_eq!(h.character.condition_len(), h.character.emotions.len() + 2);
-    let mouth = h.parts.iter().find(|p| p.name == "mouth").unwrap();
+    let mouth = h.part("mouth").unwrap();
     let poses = mouth.poses.as_ref().unwrap();
     assert_eq!(poses.emotions.len(), h.character.condition_len());
     // The first two AudioNets held out one take of each member.
@@ -166,9 +166,7 @@ fn a_member_without_a_channel_trains_it_from_the_others_only() {
     let bundle = trained();
     let tongue = bundle
         .header
-        .parts
-        .iter()
-        .find(|p| p.name == "tongue")
+        .part("tongue")
         .expect("the tongue part trains on bob's takes");
     // Its mean is bob's tongue alone (ann's frames are absent, not zeros at the mean).
     let takes = takes();
@@ -189,12 +187,7 @@ fn a_member_without_a_channel_trains_it_from_the_others_only() {
 #[test]
 fn each_member_gets_the_key_rate_measured_on_its_own_takes() {
     let bundle = trained();
-    let mouth = bundle
-        .header
-        .parts
-        .iter()
-        .find(|p| p.name == "mouth")
-        .unwrap();
+    let mouth = bundle.header.part("mouth").unwrap();
     let rate = mouth
         .key_rate
         .as_ref()
@@ -233,14 +226,9 @@ fn each_member_gets_the_key_rate_measured_on_its_own_takes() {
     }
     let mouth_keys = |source: KeySource, members: Vec<f64>, who: &str| -> usize {
         let mut b = bundle.clone();
-        let i = b
-            .header
-            .parts
-            .iter()
-            .position(|p| p.name == "mouth")
-            .unwrap();
-        b.header.parts[i].keys_from = source;
-        b.header.parts[i].key_rate = Some(KeyRate { all: 1.0, members });
+        let mouth = b.header.part_mut("mouth").unwrap();
+        mouth.keys_from = source;
+        mouth.key_rate = Some(KeyRate { all: 1.0, members });
         let model = Model::new(&b, Device::Cpu).unwrap();
         let opts = InferOptions {
             start_frame: 1001,
@@ -279,13 +267,7 @@ fn each_member_is_calibrated_on_its_own_held_out_takes() {
             .all(|p| p.calibration.is_empty() && p.member_calibration.is_empty())
     );
     let bundle = calibrated();
-    let mouth = bundle
-        .header
-        .parts
-        .iter()
-        .position(|p| p.name == "mouth")
-        .unwrap();
-    let header = &bundle.header.parts[mouth];
+    let header = bundle.header.part("mouth").unwrap();
     let lines = &header.member_calibration;
     assert_eq!(lines.len(), 2, "a line per member");
     let max = bundle.header.config.audio.calibrate_max_gain;
@@ -306,7 +288,7 @@ fn each_member_is_calibrated_on_its_own_held_out_takes() {
         .unwrap()
         .audio;
     let mut still = bundle.clone();
-    still.header.parts[mouth].member_calibration[0][jaw] = [0.5, 0.0];
+    still.header.part_mut("mouth").unwrap().member_calibration[0][jaw] = [0.5, 0.0];
     let (model, still) = (
         Model::new(bundle, Device::Cpu).unwrap(),
         Model::new(&still, Device::Cpu).unwrap(),

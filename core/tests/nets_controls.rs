@@ -247,8 +247,7 @@ fn an_emotion_key_at_frame_100_changes_the_curves_after_it_not_before() {
 fn a_channel_the_audio_does_not_carry_holds_the_emotion_pose_with_few_keys() {
     {
         let guard = model();
-        let upper = guard.0.header.parts.iter().find(|p| p.name == "upper");
-        let upper = upper.unwrap();
+        let upper = guard.0.header.part("upper").unwrap();
         assert_eq!(
             upper.fallback,
             ["eye_ctrl.lid"],

@@ -116,12 +116,7 @@ fn the_head_is_fit_and_its_weights_travel_in_the_bundle() {
         .collect();
     let r = metrics::pearson(&ridge, &plain[jaw]);
     assert!(r > 0.5, "ridge's jaw correlates with the networks' by {r}");
-    let upper = bundle
-        .header
-        .parts
-        .iter()
-        .find(|p| p.name == "upper")
-        .unwrap();
+    let upper = bundle.header.part("upper").unwrap();
     for f in &upper.fallback {
         assert!(largest_gap(&a[f], &plain[f]) < 1e-12, "{f} moved");
     }

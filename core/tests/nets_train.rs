@@ -28,6 +28,7 @@ fn config() -> TrainConfig {
     // stays within 0.88-0.91 and the eyelid's within +-0.11. With the tiny config's 6 epochs on
     // 6-second takes it spread over 0.22-0.86, so a CPU's rounding could fail the test.
     c.audio.schedule = Schedule::short(12);
+    c.audio.fallback_z = 2.0;
     c
 }
 
@@ -97,7 +98,7 @@ fn training_lowers_every_networks_loss() {
 #[test]
 fn held_out_takes_decide_which_channels_follow_the_audio() {
     let h = &trained().header;
-    let part = |name: &str| h.parts.iter().find(|p| p.name == name).unwrap();
+    let part = |name: &str| h.part(name).unwrap();
     // The jaw follows the synthetic syllables: on takes its AudioNet never heard it correlates
     // with the truth, and keeps following the audio. (Its skill is not asserted: on so little
     // data it is near zero, either side, depending on the seed.)
@@ -137,6 +138,19 @@ fn held_out_takes_decide_which_channels_follow_the_audio() {
         poses.emotions[sad],
         poses.neutral
     );
+    // Each channel that follows the audio correlates above both the fixed bar and what chance
+    // alone reaches on these short takes (`audio.fallback_z` standard errors); the lid does not.
+    for p in &h.parts {
+        let m = &p.metrics;
+        for (ch, name) in p.channels.iter().enumerate() {
+            let (r, chance) = (m.channel_corr[ch], m.channel_corr_chance[ch]);
+            let Some(r) = r else { continue };
+            let chance = chance.unwrap();
+            assert!(chance > 0.0 && chance < 1.0, "{name}: {chance}");
+            let bar = chance.max(config().audio.fallback_corr);
+            assert_eq!(p.fallback.contains(name), r <= bar, "{name}: {r} {chance}");
+        }
+    }
     // The metrics come from the held-out takes.
     assert!(mouth.metrics.validation_take.contains("sh003"));
     assert!(mouth.metrics.keys.unwrap().skill.is_finite());
@@ -293,7 +307,7 @@ fn a_lone_take_is_cut_so_that_each_audionet_holds_a_piece_out() {
     assert_eq!(h.manifest[0].name, takes[0].name);
     assert_eq!(h.manifest[0].frames, 288);
     assert!(h.manifest[0].validation);
-    let mouth = h.parts.iter().find(|p| p.name == "mouth").unwrap();
+    let mouth = h.part("mouth").unwrap();
     assert!(
         mouth.metrics.validation_take.contains(" [1/2]")
             && mouth.metrics.validation_take.contains(" [2/2]"),

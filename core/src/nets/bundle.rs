@@ -70,6 +70,17 @@ pub struct BundleHeader {
     pub training: TrainingSummary,
 }
 
+impl BundleHeader {
+    /// The trained part of that name.
+    pub fn part(&self, name: &str) -> Option<&PartHeader> {
+        self.parts.iter().find(|p| p.name == name)
+    }
+
+    pub fn part_mut(&mut self, name: &str) -> Option<&mut PartHeader> {
+        self.parts.iter_mut().find(|p| p.name == name)
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct ParentRef {
     pub id: String,
@@ -143,7 +154,7 @@ pub struct PartHeader {
     #[serde(default)]
     pub keys_from: KeySource,
     /// Channels the audio does not predict (mean held-out correlation per take at most
-    /// `audio.fallback_corr`): they hold `poses` instead of following the AudioNets.
+    /// `audio.fallback_corr`, or than what chance reaches under `audio.fallback_z`): they hold `poses` instead of following the AudioNets.
     #[serde(default)]
     pub fallback: Vec<String>,
     /// The emotion-conditioned mean pose, in value units (bundles from before have none).
@@ -234,6 +245,10 @@ pub struct PartMetrics {
     /// truth moves (none: still on all of them): what decides `fallback`.
     #[serde(default)]
     pub channel_corr: Vec<Option<f64>>,
+    /// ... and the correlation chance alone reaches, `audio.fallback_z` standard errors of that
+    /// mean (empty: bundles from before; none where `channel_corr` is none).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub channel_corr_chance: Vec<Option<f64>>,
     /// AudioNet through the decoder, dense, keyed by the reduction rule.
     pub dense: Option<Scores>,
     /// The key file's curves: KeyNet's keys, decoded values, the chosen slopes.

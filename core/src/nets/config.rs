@@ -150,6 +150,12 @@ impl TrainConfig {
         if !self.audio.fallback_corr.is_finite() {
             return Err("audio.fallback_corr must be a number".into());
         }
+        if !(0.0..=10.0).contains(&self.audio.fallback_z) {
+            return Err(format!(
+                "audio.fallback_z must be 0 to 10, got {}",
+                self.audio.fallback_z
+            ));
+        }
         if self.cvae.latent < 1 || self.cvae.hidden < 1 {
             return Err("cvae.latent and cvae.hidden must be positive".into());
         }
@@ -402,6 +408,13 @@ pub struct AudioNetConfig {
     /// keys. (Correlation, not skill: a channel the audio drives but whose held-out amplitude is
     /// off scores a negative skill, and still moves with the speech.)
     pub fallback_corr: f64,
+    /// ... or by at most this many standard errors of the correlation chance alone gives, where
+    /// that is more: the mean correlation's standard error under no relation, from each held-out
+    /// take's effective sample size (`metrics::effective_samples`). A slow drift the audio does
+    /// not carry correlates by chance far above `fallback_corr` on a short take. 0: off, as in
+    /// bundles from before.
+    #[serde(default)]
+    pub fallback_z: f64,
     /// Where to fit, per channel, the least-squares line from the ensemble's curve to the truth
     /// on the members' held-out takes, applied at inference (`PartHeader::calibration`). Configs
     /// from before read `false` (off) and `true` (always).
@@ -517,6 +530,7 @@ impl Default for AudioNetConfig {
             member_head: true,
             member_head_rate: 10.0,
             fallback_corr: 0.1,
+            fallback_z: 0.0,
             calibrate: Calibrate::Off,
             calibrate_max_gain: 2.0,
             // FACEGOOD's CV, seeds 1 and 2, every share and smoothing on the same trained

@@ -366,17 +366,31 @@ fn score_held_out(
             })
             .collect()
     });
-    let (channel_skill, channel_corr) = channel_scores(header, &dense, tensors, holdouts);
+    let scores = channel_scores(
+        header,
+        &dense,
+        tensors,
+        holdouts,
+        ctx.config.audio.fallback_z,
+    );
     // A channel still on every held-out take has no evidence against the audio: it keeps it.
     header.fallback = header
         .channels
         .iter()
-        .zip(&channel_corr)
-        .filter(|(_, r)| r.is_some_and(|r| r <= ctx.config.audio.fallback_corr))
+        .zip(scores.corr.iter().zip(&scores.chance))
+        .filter(|(_, (r, chance))| {
+            let bar = ctx
+                .config
+                .audio
+                .fallback_corr
+                .max(chance.unwrap_or(f64::MIN));
+            r.is_some_and(|r| r <= bar)
+        })
         .map(|(n, _)| n.clone())
         .collect();
-    header.metrics.channel_skill = channel_skill;
-    header.metrics.channel_corr = channel_corr;
+    header.metrics.channel_skill = scores.skill;
+    header.metrics.channel_corr = scores.corr;
+    header.metrics.channel_corr_chance = scores.chance;
     calibrate(ctx, header, &mut dense, tensors, holdouts);
     header.ridge = fit_ridge_blend(ctx, nets, header, &mut dense, tensors, holdouts)?;
     if let Some(m) = ridge_message(ctx, header.ridge.as_ref()) {
@@ -493,13 +507,13 @@ fn channel_scores(
     dense: &[PartDense],
     tensors: &[TakeTensors],
     holdouts: &[usize],
-) -> (Vec<f64>, Vec<Option<f64>>) {
+    z: f64,
+) -> ChannelScores {
     let c = header.channels.len();
-    let mut channel_skill = Vec::with_capacity(c);
-    let mut channel_corr = Vec::with_capacity(c);
+    let mut scores = ChannelScores::default();
     for ch in 0..c {
         let (mut sse, mut sst) = (0.0, 0.0);
-        let mut corrs = Vec::new();
+        let (mut corrs, mut variance) = (Vec::new(), 0.0);
         for (d, &h) in dense.iter().zip(holdouts) {
             if !tensors[h].has[ch] {
                 continue;
@@ -516,27 +530,52 @@ fn channel_scores(
                 .sum::<f64>();
             if metrics::std(truth) > metrics::CORR_MIN_STD {
                 corrs.push(metrics::pearson(pred, truth));
+                // Under no relation a take's correlation has variance about 1 / N_eff.
+                variance += 1.0 / metrics::effective_samples(pred, truth);
             }
         }
-        channel_skill.push(1.0 - sse / sst.max(1e-12));
-        channel_corr.push((!corrs.is_empty()).then(|| metrics::mean(&corrs)));
+        scores.skill.push(1.0 - sse / sst.max(1e-12));
+        let moving = !corrs.is_empty();
+        scores.corr.push(moving.then(|| metrics::mean(&corrs)));
+        scores
+            .chance
+            .push(moving.then(|| z * variance.sqrt() / corrs.len() as f64));
     }
-    (channel_skill, channel_corr)
+    scores
+}
+
+/// Per channel (in the part's order), what the held-out takes say of the audio's curve
+/// (`PartMetrics::channel_skill`, `channel_corr`, `channel_corr_chance`).
+#[derive(Default)]
+struct ChannelScores {
+    skill: Vec<f64>,
+    corr: Vec<Option<f64>>,
+    chance: Vec<Option<f64>>,
 }
 
 /// What the log says of the channels that fall back, and why.
 fn fallback_message(ctx: &PartContext, header: &PartHeader) -> String {
     let c = header.channels.len();
+    let m = &header.metrics;
     let why: Vec<String> = header
         .channels
         .iter()
-        .zip(&header.metrics.channel_corr)
-        .filter(|(n, _)| header.fallback.contains(n))
-        .map(|(n, r)| format!("{n} ({:.3})", r.unwrap_or(f64::NAN)))
+        .enumerate()
+        .filter(|(_, n)| header.fallback.contains(n))
+        .map(|(i, n)| {
+            let r = m.channel_corr[i].unwrap_or(f64::NAN);
+            match m.channel_corr_chance.get(i).copied().flatten() {
+                Some(chance) if r > ctx.config.audio.fallback_corr => {
+                    format!("{n} ({r:.3}, chance alone reaches {chance:.3})")
+                }
+                _ => format!("{n} ({r:.3})"),
+            }
+        })
         .collect();
     let all = header.fallback.len() == header.channels.len();
+    let z = ctx.config.audio.fallback_z;
     format!(
-        "part {}: {} the audio does not predict ({} mean held-out correlation <= {}): {} the \
+        "part {}: {} the audio does not predict ({} mean held-out correlation <= {}{}): {} the \
          emotion-conditioned mean pose with few keys",
         ctx.part,
         if all {
@@ -546,6 +585,11 @@ fn fallback_message(ctx: &PartContext, header: &PartHeader) -> String {
         },
         why.join(", "),
         ctx.config.audio.fallback_corr,
+        if z > 0.0 {
+            format!(", or than {z} standard errors of chance")
+        } else {
+            String::new()
+        },
         if all { "it holds" } else { "they hold" },
     )
 }
