@@ -16,7 +16,7 @@ use crate::nets::data::{self, INFER_CHUNK, INFER_OVERLAP, Rng, TakeTensors};
 use crate::nets::dropout::{self, Dropout};
 use crate::nets::encoder::Encoder;
 use crate::nets::features::{self, FeatureNorm};
-use crate::nets::train::{FitPlan, Net, Silent, augment, channel_weights, fit};
+use crate::nets::train::{Bands, FitPlan, Net, Silent, augment, channel_weights, fit};
 use crate::{Error, Result};
 
 /// The baseline's design and schedule.
@@ -159,12 +159,12 @@ impl GruBaseline {
             )));
         }
         let weights = channel_weights(&std, 1.0, device);
-        let gain_band = Tensor::from_slice(&norm.gain_per_band()).to_device(device);
+        let bands = Bands::new(&norm, fps, device);
         let mut rng = Rng(config.seed ^ 0x6A0B_A5E1);
         let drops = dropout::generator(config.seed ^ 0x6A0B_D409);
         let mut step = |rng: &mut Rng| {
             let b = data::sample_batch(&refs, rng, config.batch, len, config.rate);
-            let x = augment(&b.features, &config.augment, &gain_band, rng);
+            let x = augment(&b.features, &config.augment, &bands, rng);
             let y = encoder.forward(&x, None, &Dropout::On(&drops)).apply(&head);
             let mut loss = ((&y - &b.values).square() * &weights).mean(Kind::Float);
             if config.velocity_weight > 0.0 {

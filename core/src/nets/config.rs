@@ -125,6 +125,12 @@ impl TrainConfig {
             if !(aug.eq.is_finite() && aug.eq >= 0.0) {
                 return Err(format!("{name}.augment.eq must be >= 0, got {}", aug.eq));
             }
+            if !(0.0..=MAX_REVERB_S).contains(&aug.reverb) {
+                return Err(format!(
+                    "{name}.augment.reverb must be 0 to {MAX_REVERB_S} s, got {}",
+                    aug.reverb
+                ));
+            }
         }
         let ca = &self.keys.curve_augment;
         if !(ca.smooth >= 0.0 && ca.noise >= 0.0 && (0.0..=1.0).contains(&ca.shrink)) {
@@ -316,6 +322,9 @@ impl Default for EncoderConfig {
     }
 }
 
+/// The longest reverberation time `Augment::reverb` may draw (a cathedral's).
+pub const MAX_REVERB_S: f64 = 8.0;
+
 /// Training-time augmentation of the log-mel (never at inference).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -333,6 +342,10 @@ pub struct Augment {
     /// Another microphone: a smooth random response over the bands, three cosines across them
     /// with weights uniform in +-this (natural-log units; 0.35 ~ +-1.5 dB each); 0: off.
     pub eq: f64,
+    /// Another room: the longest reverberation time drawn per chunk, in seconds (from 0.1; the
+    /// tail is cut at 1 s), a diffuse tail on the mel power at -15 to 0 dB against the direct
+    /// sound; 0: off.
+    pub reverb: f64,
 }
 
 impl Default for Augment {
@@ -345,6 +358,7 @@ impl Default for Augment {
             freq_masks: 2,
             freq_mask: 10,
             eq: 0.0,
+            reverb: 0.0,
         }
     }
 }
@@ -759,5 +773,9 @@ mod tests {
         c.audio.augment.eq = f64::NAN;
         let e = c.validate().unwrap_err();
         assert!(e.contains("audio.augment.eq"), "{e}");
+        let mut c = TrainConfig::default();
+        c.keys.augment.reverb = 30.0;
+        let e = c.validate().unwrap_err();
+        assert!(e.contains("keys.augment.reverb"), "{e}");
     }
 }

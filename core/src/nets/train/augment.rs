@@ -1,23 +1,59 @@
 //! Training-time augmentation: of the log-mel features, and of the curve KeyNet reads.
 
-use tch::Tensor;
+use tch::{Device, Kind, Tensor};
 
 use super::PartContext;
 use crate::nets::config::{Augment, CurveAugment};
 use crate::nets::data::Rng;
+use crate::nets::features::FeatureNorm;
 
-/// A log-mel gain of 1 (natural-log units) in normalised units, per band (`1 / std`).
-pub(super) fn band_gain(ctx: &PartContext) -> Tensor {
-    Tensor::from_slice(&ctx.norm.gain_per_band()).to_device(ctx.device)
+/// What augmentation needs of the features' normalisation, as tensors on the training device.
+pub(crate) struct Bands {
+    /// A log-mel gain of 1 (natural-log units) in normalised units, per band (`1 / std`).
+    gain: Tensor,
+    /// The per-band mean and standard deviation that normalised the features (`FeatureNorm`).
+    mean: Tensor,
+    std: Tensor,
+    /// Seconds per feature sub-step (a frame over the feature rate).
+    step: f64,
 }
 
-/// Training-time augmentation of normalised features `[batch, len * rate, bands]`: a random gain
-/// (a log-mel offset, `gain_band` per unit of gain), another microphone's response, Gaussian
-/// noise and SpecAugment masks (masked cells read 0, the training mean).
-pub(crate) fn augment(x: &Tensor, aug: &Augment, gain_band: &Tensor, rng: &mut Rng) -> Tensor {
+impl Bands {
+    pub(crate) fn new(norm: &FeatureNorm, fps: f64, device: Device) -> Self {
+        let t = |v: &[f32]| Tensor::from_slice(v).to_device(device);
+        Bands {
+            gain: t(&norm.gain_per_band()),
+            mean: t(&norm.mean),
+            std: t(&norm.std),
+            step: 1.0 / (fps * norm.rate as f64),
+        }
+    }
+
+    pub(crate) fn shallow_clone(&self) -> Self {
+        Bands {
+            gain: self.gain.shallow_clone(),
+            mean: self.mean.shallow_clone(),
+            std: self.std.shallow_clone(),
+            step: self.step,
+        }
+    }
+}
+
+pub(super) fn bands(ctx: &PartContext) -> Bands {
+    Bands::new(ctx.norm, ctx.character.fps, ctx.device)
+}
+
+/// Training-time augmentation of normalised features `[batch, len * rate, bands]`: another room
+/// (a reverberant tail), a random gain (a log-mel offset), another microphone's response,
+/// Gaussian noise and SpecAugment masks (masked cells read 0, the training mean).
+pub(crate) fn augment(x: &Tensor, aug: &Augment, bands: &Bands, rng: &mut Rng) -> Tensor {
     let size = x.size();
     let (b, t, f) = (size[0] as usize, size[1] as usize, size[2] as usize);
     let mut x = x.shallow_clone();
+    if aug.reverb > 0.0 {
+        x = room(&x, aug, bands, rng);
+    }
+    let gain_band = &bands.gain;
     if aug.gain > 0.0 {
         let g: Vec<f32> = (0..b)
             .map(|_| ((rng.unit() * 2.0 - 1.0) * aug.gain) as f32)
@@ -57,6 +93,49 @@ pub(crate) fn augment(x: &Tensor, aug: &Augment, gain_band: &Tensor, rng: &mut R
                 .view([b as i64, 1, f as i64]);
     }
     x
+}
+
+/// Power a reverberant tail falls by, to its end (60 dB: the reverberation time's definition).
+const TAIL_DECAY: f64 = 1e-6;
+/// The longest tail, in seconds, whatever the reverberation time (the taps cost time).
+const MAX_TAIL_S: f64 = 1.0;
+
+/// Another room: per chunk, a diffuse tail on the mel power. A reverberation time uniform within
+/// 0.1 s and `aug.reverb`, and the tail's energy against the direct sound's uniform within -15
+/// and 0 dB; the power decays exponentially, and the tail of a chunk's first sub-steps, whose
+/// sound came before it, is missing.
+fn room(x: &Tensor, aug: &Augment, bands: &Bands, rng: &mut Rng) -> Tensor {
+    let size = x.size();
+    let (b, t, f) = (size[0], size[1], size[2]);
+    let taps = ((aug.reverb.min(MAX_TAIL_S) / bands.step).ceil() as i64).clamp(1, t);
+    let mut kernel = vec![0f32; (b * (taps + 1)) as usize];
+    for row in kernel.chunks_exact_mut(taps as usize + 1) {
+        let rt60 = 0.1 + rng.unit() * (aug.reverb - 0.1).max(0.0);
+        let ratio = 10f64.powf(-1.5 * rng.unit());
+        let d = TAIL_DECAY.powf(bands.step / rt60);
+        // Cross-correlation order: the direct sound last, the tail's oldest tap first.
+        let tail: Vec<f64> = (1..=taps).map(|k| d.powi(k as i32)).collect();
+        let total: f64 = tail.iter().sum();
+        for (k, h) in tail.iter().enumerate() {
+            row[taps as usize - 1 - k] = (ratio * h / total) as f32;
+        }
+        row[taps as usize] = 1.0;
+    }
+    let dev = x.device();
+    let weight = Tensor::from_slice(&kernel)
+        .to_device(dev)
+        .view([b, 1, 1, taps + 1])
+        .expand([b, f, 1, taps + 1], false)
+        .reshape([b * f, 1, taps + 1]);
+    let power = (x * &bands.std + &bands.mean).exp();
+    let heard = power
+        .permute([0, 2, 1])
+        .reshape([1, b * f, t])
+        .constant_pad_nd([taps, 0])
+        .conv1d(&weight, None::<Tensor>, [1], [0], [1], b * f)
+        .reshape([b, f, t])
+        .permute([0, 2, 1]);
+    ((heard.log() - &bands.mean) / &bands.std).to_kind(Kind::Float)
 }
 
 /// `[batch, 1, bands]` log-mel offsets of random microphones: per chunk, three cosines across the
@@ -129,6 +208,70 @@ mod tests {
             .view([1, frames, 1])
     }
 
+    /// Bands normalised by mean 0 and std 1 (normalised = natural-log units), 25 fps x 4
+    /// sub-steps: 10 ms a step.
+    fn unit_bands(bands: usize) -> Bands {
+        let norm = FeatureNorm {
+            rate: 4,
+            floor: -23.0,
+            per_take: false,
+            bands,
+            mean: vec![0.0; bands],
+            std: vec![1.0; bands],
+        };
+        Bands::new(&norm, 25.0, Device::Cpu)
+    }
+
+    #[test]
+    fn another_room_adds_a_decaying_tail_after_each_sound() {
+        let aug = Augment {
+            gain: 0.0,
+            noise: 0.0,
+            time_masks: 0,
+            time_mask: 0,
+            freq_masks: 0,
+            freq_mask: 0,
+            eq: 0.0,
+            reverb: 0.6,
+        };
+        // Silence (ln power -10) with one loud sub-step (ln power 0) at step 20 of 200.
+        let (b, t, f) = (3i64, 200i64, 2i64);
+        let mut cells = vec![-10f32; (b * t * f) as usize];
+        for i in 0..b {
+            for band in 0..f {
+                cells[((i * t + 20) * f + band) as usize] = 0.0;
+            }
+        }
+        let x = Tensor::from_slice(&cells).view([b, t, f]);
+        let y = augment(&x, &aug, &unit_bands(f as usize), &mut Rng(5));
+        let mut tails = Vec::new();
+        for i in 0..b {
+            let band0: Vec<f32> = Vec::try_from(y.get(i).select(1, 0)).unwrap();
+            // Before the sound, only the silence's own tail: at most doubling its power (0 dB),
+            // and growing from the chunk's start, where the sound before it is missing.
+            let before = &band0[..20];
+            assert_eq!(before[0], -10.0);
+            assert!(before.iter().all(|&v| v < -10.0 + 2f32.ln()), "{before:?}");
+            assert!(before.windows(2).all(|w| w[1] >= w[0]), "{before:?}");
+            // The direct sound keeps its level (the silence's tail is negligible beside it).
+            assert!(band0[20].abs() < 1e-3, "{}", band0[20]);
+            // After it a tail above the silence, falling step by step.
+            let tail = &band0[21..60];
+            assert!(tail[0] > -10.0 + 0.5, "{tail:?}");
+            assert!(tail.windows(2).all(|w| w[1] <= w[0] + 1e-5), "{tail:?}");
+            // The same room in every band of the chunk.
+            let band1: Vec<f32> = Vec::try_from(y.get(i).select(1, 1)).unwrap();
+            assert_eq!(band0, band1);
+            tails.push(band0[30]);
+        }
+        assert!(
+            tails[0] != tails[1] && tails[1] != tails[2],
+            "each chunk its own room"
+        );
+        let off = Augment { reverb: 0.0, ..aug };
+        assert!(augment(&x, &off, &unit_bands(f as usize), &mut Rng(5)).equal(&x));
+    }
+
     #[test]
     fn a_microphone_shifts_each_chunk_by_a_smooth_curve_over_the_bands_of_its_own() {
         let aug = Augment {
@@ -139,10 +282,11 @@ mod tests {
             freq_masks: 0,
             freq_mask: 0,
             eq: 0.35,
+            reverb: 0.0,
         };
         let (b, t, f) = (4i64, 6i64, 40i64);
         let x = Tensor::zeros([b, t, f], (Kind::Float, Device::Cpu));
-        let gain = Tensor::ones([f], (Kind::Float, Device::Cpu));
+        let gain = unit_bands(f as usize);
         let y = augment(&x, &aug, &gain, &mut Rng(3));
         let rows: Vec<Vec<f32>> = (0..b)
             .map(|i| Vec::<f32>::try_from(y.get(i).get(0)).unwrap())

@@ -8,7 +8,7 @@
 
 use tch::{Device, Kind, Tensor, nn};
 
-use super::augment::{augment, band_gain, degrade_curve};
+use super::augment::{Bands, augment, bands, degrade_curve};
 use super::fit::{FitPlan, fit};
 use super::losses::{amplitude_loss, channel_weights, correlation_loss, masked_mean};
 use super::{Net, PartContext, Progress, concurrent, hash_name};
@@ -147,7 +147,7 @@ struct MemberData<'a> {
     device: Device,
     tensors: Vec<TakeTensors>,
     weights: Tensor,
-    gain_band: Tensor,
+    bands: Bands,
 }
 
 impl<'a> MemberData<'a> {
@@ -159,7 +159,7 @@ impl<'a> MemberData<'a> {
             device: ctx.device,
             tensors: tensors.iter().map(TakeTensors::shallow_clone).collect(),
             weights: channel_weights(std, ctx.config.audio.channel_weight_power, ctx.device),
-            gain_band: band_gain(ctx),
+            bands: bands(ctx),
         }
     }
 
@@ -171,7 +171,7 @@ impl<'a> MemberData<'a> {
                 .map(TakeTensors::shallow_clone)
                 .collect(),
             weights: self.weights.shallow_clone(),
-            gain_band: self.gain_band.shallow_clone(),
+            bands: self.bands.shallow_clone(),
             ..*self
         }
     }
@@ -222,7 +222,7 @@ impl<'a> MemberData<'a> {
         let (audio, cvae) = (&nets.audio, &nets.cvae);
         let mut step = |rng: &mut Rng| {
             let b = data::sample_batch(&takes, rng, ac.batch, len, self.rate);
-            let x = augment(&b.features, &ac.augment, &self.gain_band, rng);
+            let x = augment(&b.features, &ac.augment, &self.bands, rng);
             let out = audio.forward(&x, &Dropout::On(&drops));
             let mut loss = Tensor::zeros([], (Kind::Float, self.device));
             if ac.latent_weight > 0.0
@@ -291,7 +291,7 @@ impl<'a> MemberData<'a> {
         let drops = dropout::generator(self.config.seed ^ 0x0CEF_D409 ^ hash_name(self.part));
         let mut step = |rng: &mut Rng| {
             let b = data::sample_batch(&takes, rng, kc.batch, len, self.rate);
-            let x = augment(&b.features, &kc.augment, &self.gain_band, rng);
+            let x = augment(&b.features, &kc.augment, &self.bands, rng);
             let curve = degrade_curve(&b.values, &kc.curve_augment, rng);
             let y = keynet.forward(&x, &curve, &b.cond, &Dropout::On(&drops));
             let logit = y.select(-1, 0);

@@ -36,7 +36,7 @@ use crate::metrics;
 use crate::{Error, Result};
 use part::train_part;
 
-pub(crate) use augment::augment;
+pub(crate) use augment::{Bands, augment};
 pub(crate) use fit::{FitPlan, fit};
 pub(crate) use losses::{channel_weights, masked_mean};
 
