@@ -222,9 +222,9 @@ mod tests {
         Bands::new(&norm, 25.0, Device::Cpu)
     }
 
-    #[test]
-    fn another_room_adds_a_decaying_tail_after_each_sound() {
-        let aug = Augment {
+    /// Every augmentation off.
+    fn nothing() -> Augment {
+        Augment {
             gain: 0.0,
             noise: 0.0,
             time_masks: 0,
@@ -232,7 +232,15 @@ mod tests {
             freq_masks: 0,
             freq_mask: 0,
             eq: 0.0,
+            reverb: 0.0,
+        }
+    }
+
+    #[test]
+    fn another_room_adds_a_decaying_tail_after_each_sound() {
+        let aug = Augment {
             reverb: 0.6,
+            ..nothing()
         };
         // Silence (ln power -10) with one loud sub-step (ln power 0) at step 20 of 200.
         let (b, t, f) = (3i64, 200i64, 2i64);
@@ -275,14 +283,8 @@ mod tests {
     #[test]
     fn a_microphone_shifts_each_chunk_by_a_smooth_curve_over_the_bands_of_its_own() {
         let aug = Augment {
-            gain: 0.0,
-            noise: 0.0,
-            time_masks: 0,
-            time_mask: 0,
-            freq_masks: 0,
-            freq_mask: 0,
             eq: 0.35,
-            reverb: 0.0,
+            ..nothing()
         };
         let (b, t, f) = (4i64, 6i64, 40i64);
         let x = Tensor::zeros([b, t, f], (Kind::Float, Device::Cpu));
