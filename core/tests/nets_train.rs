@@ -28,7 +28,6 @@ fn config() -> TrainConfig {
     // stays within 0.88-0.91 and the eyelid's within +-0.11. With the tiny config's 6 epochs on
     // 6-second takes it spread over 0.22-0.86, so a CPU's rounding could fail the test.
     c.audio.schedule = Schedule::short(12);
-    c.audio.fallback_z = 2.0;
     c
 }
 

@@ -425,8 +425,8 @@ pub struct AudioNetConfig {
     /// ... or by at most this many standard errors of the correlation chance alone gives, where
     /// that is more: the mean correlation's standard error under no relation, from each held-out
     /// take's effective sample size (`metrics::effective_samples`). A slow drift the audio does
-    /// not carry correlates by chance far above `fallback_corr` on a short take. 0: off, as in
-    /// bundles from before.
+    /// not carry correlates by chance far above `fallback_corr` on a short take. 2 by default
+    /// (docs/experiments.md, run z2); 0: off, as bundles from before read it.
     #[serde(default)]
     pub fallback_z: f64,
     /// Where to fit, per channel, the least-squares line from the ensemble's curve to the truth
@@ -544,7 +544,7 @@ impl Default for AudioNetConfig {
             member_head: true,
             member_head_rate: 10.0,
             fallback_corr: 0.1,
-            fallback_z: 0.0,
+            fallback_z: 2.0,
             calibrate: Calibrate::Off,
             calibrate_max_gain: 2.0,
             // FACEGOOD's CV, seeds 1 and 2, every share and smoothing on the same trained
