@@ -1,7 +1,7 @@
 //! Training on a tiny SYNTHETIC set: every network's loss falls, the AudioNets' held-out takes
 //! score the parts and send the part the audio does not carry to its emotion pose, bundles
-//! round-trip and a corrupt one is refused with a clear error, incremental training starts from
-//! its parent's weights.
+//! round-trip and a corrupt one is refused with a clear error, a retrain gives the same weights,
+//! incremental training starts from its parent's weights.
 
 use std::sync::OnceLock;
 
@@ -211,6 +211,24 @@ fn bundle_round_trips_and_corruption_is_refused() {
     assert!(msg.contains("means"), "{msg}");
     let msg = hostile(&|h| h.header.parts[0].calibration = vec![[0.0, 1.0]; 99]);
     assert!(msg.contains("calibration"), "{msg}");
+}
+
+#[test]
+fn the_same_shots_seed_and_thread_count_train_the_same_model() {
+    // A retrain of unchanged shots must give the animators the same keys. The AudioNets and
+    // KeyNet train side by side on two threads, each from its own generators, so the weights
+    // must not depend on which ran first. (They may on the thread count: libtorch splits its
+    // sums by it, and KeyNet's last digits move between 1 and 2 threads.)
+    let takes = takes();
+    let character = character();
+    let mut on_threads = input(&character, &takes);
+    on_threads.config.threads = 2;
+    let [a, b] = [(); 2].map(|_| train(&on_threads, &mut Silent).unwrap());
+    assert_eq!(a.blobs.len(), b.blobs.len());
+    for (i, (x, y)) in a.blobs.iter().zip(&b.blobs).enumerate() {
+        assert!(x == y, "weights stream {i} differs between two trainings");
+    }
+    assert_eq!(a.header.parts, b.header.parts);
 }
 
 #[test]

@@ -21,7 +21,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
-use tch::{Device, nn};
+use tch::{Device, Tensor, nn};
 
 use super::audio_net::AudioEnsemble;
 use super::config::{MAX_CALIBRATION_GAIN, TrainConfig};
@@ -398,9 +398,13 @@ impl PartNets {
     }
 
     pub fn save(&self, audio: bool, keys: bool) -> Result<[Vec<u8>; 3]> {
+        // By name: `VarStore::save_to_stream` writes in its hash map's order, which differs from
+        // one store to the next, so the same weights would make different bytes and ids.
         let save = |vs: &nn::VarStore| -> Result<Vec<u8>> {
+            let mut named: Vec<(String, Tensor)> = vs.variables().into_iter().collect();
+            named.sort_by(|a, b| a.0.cmp(&b.0));
             let mut out = Vec::new();
-            vs.save_to_stream(&mut out)?;
+            Tensor::save_multi_to_stream(&named, &mut out)?;
             Ok(out)
         };
         Ok([
