@@ -399,7 +399,7 @@ impl PartNets {
 
     pub fn save(&self, audio: bool, keys: bool) -> Result<[Vec<u8>; 3]> {
         // By name: `VarStore::save_to_stream` writes in its hash map's order, which differs from
-        // one store to the next, so the same weights would make different bytes and ids.
+        // one store to the next, so the same weights would make different bytes and sha256s.
         let save = |vs: &nn::VarStore| -> Result<Vec<u8>> {
             let mut named: Vec<(String, Tensor)> = vs.variables().into_iter().collect();
             named.sort_by(|a, b| a.0.cmp(&b.0));
