@@ -225,6 +225,27 @@ fn hann_periodic(n: usize) -> Vec<f32> {
         .collect()
 }
 
+impl MelConfig {
+    /// The mel of the filterbank's corner `i` (fractional: band `j`'s centre is corner `j + 1`):
+    /// `n_mels + 2` corners evenly spaced in mel over [f_min, f_max].
+    fn corner_mel(&self, i: f64) -> f64 {
+        let (lo, hi) = (hz_to_mel(self.f_min), hz_to_mel(self.f_max));
+        lo + (hi - lo) * i / (self.n_mels + 1) as f64
+    }
+
+    /// Band `band`'s centre frequency in Hz.
+    pub(crate) fn band_centre_hz(&self, band: usize) -> f64 {
+        mel_to_hz(self.corner_mel(band as f64 + 1.0))
+    }
+
+    /// The fractional band whose centre would sit at `hz` (the inverse of
+    /// [`Self::band_centre_hz`], outside 0..n_mels beyond the end bands).
+    pub(crate) fn band_at_hz(&self, hz: f64) -> f64 {
+        let (lo, hi) = (hz_to_mel(self.f_min), hz_to_mel(self.f_max));
+        (hz_to_mel(hz) - lo) / (hi - lo) * (self.n_mels + 1) as f64 - 1.0
+    }
+}
+
 /// Slaney's mel scale (Auditory Toolbox, librosa `htk=False`): linear below 1 kHz at 3 mel per
 /// 200 Hz, logarithmic above with 27 mel per factor 6.4.
 pub(crate) fn hz_to_mel(hz: f64) -> f64 {
@@ -257,9 +278,8 @@ pub(crate) fn mel_to_hz(mel: f64) -> f64 {
 /// every triangle has the same area.
 fn slaney_filterbank(c: &MelConfig) -> Vec<Filter> {
     let n_bins = c.n_fft / 2 + 1;
-    let (lo, hi) = (hz_to_mel(c.f_min), hz_to_mel(c.f_max));
     let corners: Vec<f64> = (0..c.n_mels + 2)
-        .map(|i| mel_to_hz(lo + (hi - lo) * i as f64 / (c.n_mels + 1) as f64))
+        .map(|i| mel_to_hz(c.corner_mel(i as f64)))
         .collect();
     let bin_hz = f64::from(c.sample_rate) / c.n_fft as f64;
     (0..c.n_mels)

@@ -125,6 +125,12 @@ impl TrainConfig {
             if !(aug.eq.is_finite() && aug.eq >= 0.0) {
                 return Err(format!("{name}.augment.eq must be >= 0, got {}", aug.eq));
             }
+            if !(0.0..MAX_VOICE_WARP).contains(&aug.warp) {
+                return Err(format!(
+                    "{name}.augment.warp must be 0 to below {MAX_VOICE_WARP}, got {}",
+                    aug.warp
+                ));
+            }
             if !(0.0..=MAX_REVERB_S).contains(&aug.reverb) {
                 return Err(format!(
                     "{name}.augment.reverb must be 0 to {MAX_REVERB_S} s, got {}",
@@ -324,6 +330,8 @@ impl Default for EncoderConfig {
 
 /// The longest reverberation time `Augment::reverb` may draw (a cathedral's).
 pub const MAX_REVERB_S: f64 = 8.0;
+/// `Augment::warp` stays below this (a factor of 2 either way is another species, not a voice).
+pub const MAX_VOICE_WARP: f64 = 0.5;
 
 /// Training-time augmentation of the log-mel (never at inference).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -346,6 +354,10 @@ pub struct Augment {
     /// tail is cut at 1 s), a diffuse tail on the mel power at -15 to 0 dB against the direct
     /// sound; 0: off.
     pub reverb: f64,
+    /// Another voice (vocal tract length perturbation): per chunk, every frequency scaled by a
+    /// factor uniform within 1 +- this (0.1: a formant at 1 kHz anywhere within 0.9-1.1 kHz);
+    /// 0: off. Below `MAX_VOICE_WARP`.
+    pub warp: f64,
 }
 
 impl Default for Augment {
@@ -359,6 +371,7 @@ impl Default for Augment {
             freq_mask: 10,
             eq: 0.0,
             reverb: 0.0,
+            warp: 0.0,
         }
     }
 }
@@ -777,5 +790,11 @@ mod tests {
         c.keys.augment.reverb = 30.0;
         let e = c.validate().unwrap_err();
         assert!(e.contains("keys.augment.reverb"), "{e}");
+        for bad in [f64::NAN, -0.1, MAX_VOICE_WARP] {
+            let mut c = TrainConfig::default();
+            c.audio.augment.warp = bad;
+            let e = c.validate().unwrap_err();
+            assert!(e.contains("audio.augment.warp"), "{bad}: {e}");
+        }
     }
 }

@@ -3,6 +3,7 @@
 use tch::{Device, Kind, Tensor};
 
 use super::PartContext;
+use crate::audio::MelConfig;
 use crate::nets::config::{Augment, CurveAugment};
 use crate::nets::data::Rng;
 use crate::nets::features::FeatureNorm;
@@ -43,13 +44,17 @@ pub(super) fn bands(ctx: &PartContext) -> Bands {
     Bands::new(ctx.norm, ctx.character.fps, ctx.device)
 }
 
-/// Training-time augmentation of normalised features `[batch, len * rate, bands]`: another room
+/// Training-time augmentation of normalised features `[batch, len * rate, bands]`: another voice
+/// (its formants moved), another room
 /// (a reverberant tail), a random gain (a log-mel offset), another microphone's response,
 /// Gaussian noise and SpecAugment masks (masked cells read 0, the training mean).
 pub(crate) fn augment(x: &Tensor, aug: &Augment, bands: &Bands, rng: &mut Rng) -> Tensor {
     let size = x.size();
     let (b, t, f) = (size[0] as usize, size[1] as usize, size[2] as usize);
     let mut x = x.shallow_clone();
+    if aug.warp > 0.0 {
+        x = voice(&x, aug, bands, rng);
+    }
     if aug.reverb > 0.0 {
         x = room(&x, aug, bands, rng);
     }
@@ -136,6 +141,39 @@ fn room(x: &Tensor, aug: &Augment, bands: &Bands, rng: &mut Rng) -> Tensor {
         .reshape([b, f, t])
         .permute([0, 2, 1]);
     ((heard.log() - &bands.mean) / &bands.std).to_kind(Kind::Float)
+}
+
+/// Another voice (vocal tract length perturbation): per chunk, every frequency scaled by a factor
+/// uniform within 1 +- `aug.warp`, so that what sat at f sits at factor x f. Each band reads the
+/// log-mel where its centre frequency over the factor falls (linear between bands, the end bands
+/// held beyond the range).
+fn voice(x: &Tensor, aug: &Augment, bands: &Bands, rng: &mut Rng) -> Tensor {
+    let size = x.size();
+    let (b, f) = (size[0], size[2] as usize);
+    let mel = MelConfig {
+        n_mels: f,
+        ..MelConfig::default()
+    };
+    // `[batch, source band, band]`: each column the weights band j reads its sources with.
+    let mut weights = vec![0f32; b as usize * f * f];
+    for w in weights.chunks_exact_mut(f * f) {
+        let factor = 1.0 + (rng.unit() * 2.0 - 1.0) * aug.warp;
+        for j in 0..f {
+            let at = mel.band_at_hz(mel.band_centre_hz(j) / factor);
+            let at = at.clamp(0.0, (f - 1) as f64);
+            let k = (at.floor() as usize).min(f - 1);
+            let frac = at - k as f64;
+            w[k * f + j] += (1.0 - frac) as f32;
+            if k + 1 < f {
+                w[(k + 1) * f + j] += frac as f32;
+            }
+        }
+    }
+    let w = Tensor::from_slice(&weights)
+        .to_device(x.device())
+        .view([b, f as i64, f as i64]);
+    let log_mel = x * &bands.std + &bands.mean;
+    ((log_mel.bmm(&w) - &bands.mean) / &bands.std).to_kind(Kind::Float)
 }
 
 /// `[batch, 1, bands]` log-mel offsets of random microphones: per chunk, three cosines across the
@@ -233,7 +271,61 @@ mod tests {
             freq_mask: 0,
             eq: 0.0,
             reverb: 0.0,
+            warp: 0.0,
         }
+    }
+
+    #[test]
+    fn another_voice_moves_a_formant_by_its_factor_and_keeps_a_flat_spectrum() {
+        let aug = Augment {
+            warp: 0.2,
+            ..nothing()
+        };
+        let (b, t, f) = (4i64, 3i64, 80usize);
+        let mel = MelConfig::default();
+        // One formant: band 40 (about 2.4 kHz) loud, the others at -5.
+        let mut cells = vec![-5f32; b as usize * t as usize * f];
+        for row in cells.chunks_exact_mut(f) {
+            row[40] = 0.0;
+        }
+        let x = Tensor::from_slice(&cells).view([b, t, f as i64]);
+        let y = augment(&x, &aug, &unit_bands(f), &mut Rng(9));
+        let mut moved = Vec::new();
+        for i in 0..b {
+            let row: Vec<f32> = Vec::try_from(y.get(i).get(0)).unwrap();
+            // The same voice at every step of the chunk, nothing louder than the formant.
+            assert_eq!(row, Vec::<f32>::try_from(y.get(i).get(t - 1)).unwrap());
+            assert!(
+                row.iter().all(|&v| (-5.0 - 1e-4..=1e-4).contains(&v)),
+                "{row:?}"
+            );
+            // The peak's centre of mass, in Hz over the formant's: the chunk's factor, within
+            // 1 +- warp.
+            let weight: Vec<f64> = row.iter().map(|&v| f64::from(v) + 5.0).collect();
+            let centre = weight
+                .iter()
+                .enumerate()
+                .map(|(j, w)| j as f64 * w)
+                .sum::<f64>()
+                / weight.iter().sum::<f64>();
+            let hz = |band: f64| {
+                let (k, frac) = (band.floor() as usize, band.fract());
+                mel.band_centre_hz(k) * (1.0 - frac) + mel.band_centre_hz(k + 1) * frac
+            };
+            let factor = hz(centre) / mel.band_centre_hz(40);
+            assert!((0.8 - 0.02..=1.2 + 0.02).contains(&factor), "{factor}");
+            moved.push(factor);
+        }
+        assert!(
+            moved.windows(2).all(|w| (w[0] - w[1]).abs() > 1e-3),
+            "{moved:?}"
+        );
+        // A flat spectrum stays flat, whatever the factor.
+        let flat = Tensor::full([b, t, f as i64], -2.0, (Kind::Float, Device::Cpu));
+        let y = augment(&flat, &aug, &unit_bands(f), &mut Rng(9));
+        assert!(y.allclose(&flat, 1e-5, 1e-5, false));
+        let off = Augment { warp: 0.0, ..aug };
+        assert!(augment(&x, &off, &unit_bands(f), &mut Rng(9)).equal(&x));
     }
 
     #[test]
