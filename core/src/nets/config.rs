@@ -330,7 +330,8 @@ impl Default for EncoderConfig {
 
 /// The longest reverberation time `Augment::reverb` may draw (a cathedral's).
 pub const MAX_REVERB_S: f64 = 8.0;
-/// `Augment::warp` stays below this (a factor of 2 either way is another species, not a voice).
+/// `Augment::warp` stays below this (every frequency halved or half again is another species,
+/// not another voice).
 pub const MAX_VOICE_WARP: f64 = 0.5;
 
 /// Training-time augmentation of the log-mel (never at inference).

@@ -283,14 +283,18 @@ mod tests {
         };
         let (b, t, f) = (4i64, 3i64, 80usize);
         let mel = MelConfig::default();
-        // One formant: band 40 (about 2.4 kHz) loud, the others at -5.
+        // One formant: band 40 (about 1.7 kHz) loud, the others at -5.
         let mut cells = vec![-5f32; b as usize * t as usize * f];
         for row in cells.chunks_exact_mut(f) {
             row[40] = 0.0;
         }
         let x = Tensor::from_slice(&cells).view([b, t, f as i64]);
         let y = augment(&x, &aug, &unit_bands(f), &mut Rng(9));
-        let mut moved = Vec::new();
+        // Each chunk's factor: the one draw per chunk that the voice takes.
+        let mut rng = Rng(9);
+        let factors: Vec<f64> = (0..b)
+            .map(|_| 1.0 + (rng.unit() * 2.0 - 1.0) * aug.warp)
+            .collect();
         for i in 0..b {
             let row: Vec<f32> = Vec::try_from(y.get(i).get(0)).unwrap();
             // The same voice at every step of the chunk, nothing louder than the formant.
@@ -299,8 +303,7 @@ mod tests {
                 row.iter().all(|&v| (-5.0 - 1e-4..=1e-4).contains(&v)),
                 "{row:?}"
             );
-            // The peak's centre of mass, in Hz over the formant's: the chunk's factor, within
-            // 1 +- warp.
+            // The peak's centre of mass, in Hz over the formant's: the chunk's factor.
             let weight: Vec<f64> = row.iter().map(|&v| f64::from(v) + 5.0).collect();
             let centre = weight
                 .iter()
@@ -313,12 +316,14 @@ mod tests {
                 mel.band_centre_hz(k) * (1.0 - frac) + mel.band_centre_hz(k + 1) * frac
             };
             let factor = hz(centre) / mel.band_centre_hz(40);
-            assert!((0.8 - 0.02..=1.2 + 0.02).contains(&factor), "{factor}");
-            moved.push(factor);
+            assert!(
+                (factor - factors[i as usize]).abs() < 0.005,
+                "{factor} {factors:?}"
+            );
         }
         assert!(
-            moved.windows(2).all(|w| (w[0] - w[1]).abs() > 1e-3),
-            "{moved:?}"
+            factors.windows(2).all(|w| (w[0] - w[1]).abs() > 0.01),
+            "each chunk its own voice: {factors:?}"
         );
         // A flat spectrum stays flat, whatever the factor.
         let flat = Tensor::full([b, t, f as i64], -2.0, (Kind::Float, Device::Cpu));
