@@ -161,7 +161,7 @@ fn voice(x: &Tensor, aug: &Augment, bands: &Bands, rng: &mut Rng) -> Tensor {
         for j in 0..f {
             let at = mel.band_at_hz(mel.band_centre_hz(j) / factor);
             let at = at.clamp(0.0, (f - 1) as f64);
-            let k = (at.floor() as usize).min(f - 1);
+            let k = at.floor() as usize;
             let frac = at - k as f64;
             w[k * f + j] += (1.0 - frac) as f32;
             if k + 1 < f {
