@@ -327,7 +327,8 @@ pub fn part_dense(
     let _guard = tch::no_grad_guard();
     let outs = nets.audio.outputs_take(features, frames, rate);
     let mut dense = dense_from_outputs(nets, header, &outs, features, frames, cond, rate);
-    let ridge = match (&header.ridge, &nets.ridge) {
+    let speaker = condition::speaker(cond, nets.keys.members);
+    let ridge = match (&header.ridge, nets.ridge_for(speaker)) {
         (Some(blend), Some(head)) => {
             Some((blend, data::columns(&head.predict(features, frames, rate))))
         }
@@ -792,6 +793,7 @@ mod tests {
                 share: 0.5,
                 alpha: 1.0,
                 smooth,
+                borrow: None,
             };
             blend_ridge(&mut d, &ridge, &b, &["lid".to_string()]);
             d.values

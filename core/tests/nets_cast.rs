@@ -45,22 +45,57 @@ fn takes() -> Vec<Take> {
 
 fn trained() -> &'static Bundle {
     static BUNDLE: OnceLock<Bundle> = OnceLock::new();
-    BUNDLE.get_or_init(|| train_cast(Calibrate::Off))
+    BUNDLE.get_or_init(|| train_on_cpu(&cast(), &takes(), cast_config(Calibrate::Off)).unwrap())
 }
 
-/// The cast trained with a calibration line per member (`audio.calibrate` = cast).
+/// The cast trained with a calibration line per member (`audio.calibrate` = cast) and no ridge
+/// (`audio.ridge_cast` off), so that the key file moves as the lines alone say.
 fn calibrated() -> &'static Bundle {
     static BUNDLE: OnceLock<Bundle> = OnceLock::new();
-    BUNDLE.get_or_init(|| train_cast(Calibrate::Cast))
+    BUNDLE.get_or_init(|| {
+        let mut config = cast_config(Calibrate::Cast);
+        config.audio.ridge_cast = false;
+        train_on_cpu(&cast(), &takes(), config).unwrap()
+    })
 }
 
-fn train_cast(calibrate: Calibrate) -> Bundle {
-    let (takes, character) = (takes(), cast());
+/// The cast trained with its ridge head per member (`audio.ridge_cast`) taking the whole of the
+/// curve's slow motion (`audio.ridge_share` 1), so that the keys show whose ridge spoke.
+fn member_ridges() -> &'static Bundle {
+    static BUNDLE: OnceLock<Bundle> = OnceLock::new();
+    BUNDLE.get_or_init(|| {
+        let mut config = cast_config(Calibrate::Off);
+        config.audio.ridge_share = 1.0;
+        train_on_cpu(&cast(), &takes(), config).unwrap()
+    })
+}
+
+fn cast_config(calibrate: Calibrate) -> TrainConfig {
     let mut config = TrainConfig::tiny();
     config.threads = 1;
     config.audio.members = 2;
     config.audio.calibrate = calibrate;
-    train_on_cpu(&character, &takes, config).unwrap()
+    config
+}
+
+/// The audio of a synthetic shot no model trained on.
+fn new_shot() -> Vec<f32> {
+    styled_take(50, 8.0, (24.0, 1001), 0.0, ("", &Style::default()))
+        .unwrap()
+        .audio
+}
+
+/// Bob's jaw keyed from `audio` moves further than ann's: the truth's ratio is 1.6 / 0.5 = 3.2,
+/// and the tiny networks need only show the direction.
+fn assert_jaws_apart(model: &Model, audio: &[f32]) {
+    let (ann, bob) = (
+        jaw_range(model, audio, "ann"),
+        jaw_range(model, audio, "bob"),
+    );
+    assert!(
+        bob > 1.3 * ann,
+        "bob's jaw range {bob:.3} against ann's {ann:.3}"
+    );
 }
 
 /// The jaw's peak-to-peak range keyed from a new synthetic shot's audio, for `who`.
@@ -106,18 +141,8 @@ fn each_member_is_keyed_in_its_own_style_and_scored_on_its_own() {
     );
 
     let model = Model::new(bundle, Device::Cpu).unwrap();
-    let audio = styled_take(50, 8.0, (24.0, 1001), 0.0, ("", &Style::default()))
-        .unwrap()
-        .audio;
-    let (ann, bob) = (
-        jaw_range(&model, &audio, "ann"),
-        jaw_range(&model, &audio, "bob"),
-    );
-    // The truth's ratio is 1.6 / 0.5 = 3.2; the tiny networks need only show the direction.
-    assert!(
-        bob > 1.3 * ann,
-        "bob's jaw range {bob:.3} against ann's {ann:.3}"
-    );
+    let audio = new_shot();
+    assert_jaws_apart(&model, &audio);
 
     let ask = |who: Option<&str>| {
         model
@@ -159,6 +184,23 @@ fn each_member_is_keyed_in_its_own_style_and_scored_on_its_own() {
         .unwrap_err()
         .to_string();
     assert!(e.contains("without a take of \"bob\""), "{e}");
+}
+
+#[test]
+fn each_member_blends_its_own_ridge_and_a_cast_has_none_without_the_option() {
+    // On (the default), a cast blends a ridge per member; off, none (one map would pull the
+    // members together).
+    let ridge = trained().header.part("mouth").unwrap().ridge;
+    assert!(ridge.and_then(|r| r.borrow).is_some(), "{ridge:?}");
+    assert!(calibrated().header.part("mouth").unwrap().ridge.is_none());
+    let bundle = member_ridges();
+    let blend = bundle.header.part("mouth").unwrap().ridge.unwrap();
+    let borrow = blend.borrow.expect("a cast records the others' weight");
+    assert!((0.0..1.0).contains(&borrow), "borrow {borrow}");
+    assert_eq!(blend.share, 1.0);
+    // The heads load from the bundle's bytes, one per member, and each keys its member's jaw:
+    // with one map for both (or the wrong member's) the ranges would come out alike.
+    assert_jaws_apart(&Model::new(bundle, Device::Cpu).unwrap(), &new_shot());
 }
 
 #[test]
@@ -209,21 +251,25 @@ fn each_member_gets_the_key_rate_measured_on_its_own_takes() {
         .unwrap()
         .audio;
 
-    // On a new take the members' mean is keyed more densely than the rate: the rate was fitted on
-    // one member's curve, and the mean of two is smoother (`infer::ensemble_rate`).
+    // On a new take the members' mean is keyed at least as densely as the rate, for one member
+    // more: the rate was fitted on one member's curve, and the mean of two is smoother
+    // (`infer::ensemble_rate`; the ridge blended into every curve makes them alike, so not always).
     let model = Model::new(bundle, Device::Cpu).unwrap();
     let frames = model.frames_for(audio.len());
     let features = model.features(&audio, frames).unwrap();
+    let mut raised = 0;
     for (m, who) in ["ann", "bob"].iter().enumerate() {
         let cond = model.conditions(None, Some(who), 1001, frames).unwrap();
         let dense = model.dense(&features, frames, &cond);
         let on_take = dense.iter().find(|d| d.part == "mouth").unwrap().key_rate;
         let fitted = rate.members[m];
         assert!(
-            on_take > fitted && on_take <= 2.0 * fitted,
+            on_take >= fitted && on_take <= 2.0 * fitted,
             "{who}: {on_take:.3} on the take, fitted {fitted:.3}"
         );
+        raised += usize::from(on_take > fitted);
     }
+    assert!(raised > 0, "neither member's mean was keyed more densely");
     let mouth_keys = |source: KeySource, members: Vec<f64>, who: &str| -> usize {
         let mut b = bundle.clone();
         let mouth = b.header.part_mut("mouth").unwrap();

@@ -166,4 +166,6 @@ fn a_hostile_ridge_blend_is_refused() {
     assert!(msg.contains("ridge share 1.5"), "{msg}");
     let msg = refused(&|b| b.header.config.audio.ridge_share = 0.0);
     assert!(msg.contains("no ridge head"), "{msg}");
+    let msg = refused(&|b| b.header.parts[0].ridge.as_mut().unwrap().borrow = Some(1.5));
+    assert!(msg.contains("ridge borrow 1.5"), "{msg}");
 }

@@ -196,6 +196,11 @@ pub struct RidgeBlend {
     /// before read 0).
     #[serde(default)]
     pub smooth: f64,
+    /// In a conditioned cast (`audio.ridge_cast`), the weight of the other members' takes in
+    /// each member's ridge fit (its own weigh 1), chosen on the held-out takes; `None` outside
+    /// casts.
+    #[serde(default)]
+    pub borrow: Option<f64>,
 }
 
 /// [`PartHeader::key_rate`]: over every held-out take, and per member of a conditioned cast
@@ -324,9 +329,9 @@ pub struct PartNets {
     pub audio: AudioEnsemble,
     pub keys_vs: nn::VarStore,
     pub keys: KeyNet,
-    /// In the AudioNet store, where the config asks for the ridge blend (not in a conditioned
-    /// cast).
-    pub ridge: Option<RidgeHead>,
+    /// In the AudioNet store, where the config asks for the ridge blend: one head, or in a
+    /// conditioned cast one per member (with `audio.ridge_cast`; none without).
+    pub ridge: Vec<RidgeHead>,
 }
 
 impl PartNets {
@@ -358,15 +363,24 @@ impl PartNets {
             members,
             &config.keys,
         );
-        // Not in a conditioned cast (`core/src/nets/ridge_head.rs`).
-        let ridge = (config.audio.ridge_share > 0.0 && members == 0).then(|| {
-            RidgeHead::new(
-                &(audio_vs.root() / "ridge"),
-                config.features.rate,
-                bands,
-                channels as i64,
-            )
-        });
+        // A conditioned cast has one per member, or none (`core/src/nets/ridge_head.rs`).
+        let heads: Vec<String> = match (config.audio.ridge_share > 0.0, members) {
+            (false, _) => Vec::new(),
+            (true, 0) => vec!["ridge".to_string()],
+            (true, m) if config.audio.ridge_cast => (0..m).map(|i| format!("ridge{i}")).collect(),
+            (true, _) => Vec::new(),
+        };
+        let ridge = heads
+            .iter()
+            .map(|name| {
+                RidgeHead::new(
+                    &(audio_vs.root() / name.as_str()),
+                    config.features.rate,
+                    bands,
+                    channels as i64,
+                )
+            })
+            .collect();
         PartNets {
             cvae_vs,
             cvae,
@@ -375,6 +389,15 @@ impl PartNets {
             keys_vs,
             keys,
             ridge,
+        }
+    }
+
+    /// The ridge head of whoever speaks (`member`: the cast member, `None` outside casts): the
+    /// part's one head, or that member's.
+    pub fn ridge_for(&self, member: Option<usize>) -> Option<&RidgeHead> {
+        match self.ridge.as_slice() {
+            [one] => Some(one),
+            heads => member.and_then(|m| heads.get(m)),
         }
     }
 
@@ -664,6 +687,14 @@ fn check_header(h: &BundleHeader) -> std::result::Result<(), String> {
                 "header part {:?}: its ridge share {} is not within 0-1, its penalty {} not \
                  positive, or its smoothing {} not within 0-{MAX_RIDGE_SMOOTH} frames",
                 p.name, r.share, r.alpha, r.smooth
+            ));
+        }
+        if let Some(b) = p.ridge.and_then(|r| r.borrow)
+            && !(0.0..=1.0).contains(&b)
+        {
+            return Err(format!(
+                "header part {:?}: its ridge borrow {b} is not within 0-1",
+                p.name
             ));
         }
         if p.ridge.is_some() && h.config.audio.ridge_share <= 0.0 {

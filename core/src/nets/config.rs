@@ -461,6 +461,13 @@ pub struct AudioNetConfig {
     /// Bundles from before read 0.
     #[serde(default)]
     pub ridge_smooth: f64,
+    /// In a conditioned cast, a ridge head per member (`audio.ridge_share` of its curve): each
+    /// member's fit on its own takes plus the other members' weighed by a borrow chosen on the
+    /// held-out takes (`ridge_blend::BORROWS`), so that it keeps the member's amplitude. Off, a
+    /// cast has no ridge head (one map for every member pulls each towards the others'). On by
+    /// default; bundles from before read off.
+    #[serde(default)]
+    pub ridge_cast: bool,
 }
 
 /// [`AudioNetConfig::calibrate`].
@@ -568,6 +575,9 @@ impl Default for AudioNetConfig {
             // which left 1114_2_03 0.016 below ridge and jitter at 0.492.
             ridge_share: 0.5,
             ridge_smooth: 3.0,
+            // On the FACEGOOD cast (seeds 1 / 2) the worst fold rose by 0.019 / 0.039 and the
+            // mean by 0.002 / 0.005 (docs/experiments.md, "A ridge per member").
+            ridge_cast: true,
         }
     }
 }
@@ -752,6 +762,15 @@ mod tests {
                 "{bad}"
             );
         }
+    }
+
+    #[test]
+    fn casts_get_a_ridge_per_member_by_default_but_not_in_bundles_from_before() {
+        assert!(AudioNetConfig::default().ridge_cast);
+        let mut old = serde_json::to_value(AudioNetConfig::default()).unwrap();
+        old.as_object_mut().unwrap().remove("ridge_cast");
+        let read: AudioNetConfig = serde_json::from_value(old).unwrap();
+        assert!(!read.ridge_cast);
     }
 
     #[test]

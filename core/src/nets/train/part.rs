@@ -463,9 +463,14 @@ fn score_held_out(
 /// What the log says of the ridge blend (nothing where the config has none).
 fn ridge_message(ctx: &PartContext, blend: Option<&RidgeBlend>) -> Option<String> {
     blend.map(|b| {
+        let borrow = b.borrow.map_or(String::new(), |w| {
+            format!(
+                "; one ridge per member, the others' takes weighing {w} in each (audio.ridge_cast)"
+            )
+        });
         format!(
             "part {}: ridge takes {:.2} of the curve, its move smoothed by {} frames \
-             (audio.ridge_share, audio.ridge_smooth; penalty {} chosen on the held-out takes)",
+             (audio.ridge_share, audio.ridge_smooth; penalty {} chosen on the held-out takes{borrow})",
             ctx.part, b.share, b.smooth, b.alpha
         )
     })
