@@ -365,10 +365,9 @@ impl PartNets {
         );
         // A conditioned cast has one per member, or none (`core/src/nets/ridge_head.rs`).
         let heads: Vec<String> = match (config.audio.ridge_share > 0.0, members) {
-            (false, _) => Vec::new(),
             (true, 0) => vec!["ridge".to_string()],
             (true, m) if config.audio.ridge_cast => (0..m).map(|i| format!("ridge{i}")).collect(),
-            (true, _) => Vec::new(),
+            _ => Vec::new(),
         };
         let ridge = heads
             .iter()
