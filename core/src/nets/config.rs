@@ -718,13 +718,17 @@ impl Default for CurveAugment {
 mod tests {
     use super::*;
 
+    /// The default config as a bundle written before `field` existed reads it.
+    fn from_before<T: Default + Serialize + serde::de::DeserializeOwned>(field: &str) -> T {
+        let mut old = serde_json::to_value(T::default()).unwrap();
+        old.as_object_mut().unwrap().remove(field);
+        serde_json::from_value(old).unwrap()
+    }
+
     #[test]
     fn keynet_reads_the_curve_by_default_but_not_in_bundles_from_before() {
         assert!(KeyNetConfig::default().curve_input);
-        let mut old = serde_json::to_value(KeyNetConfig::default()).unwrap();
-        old.as_object_mut().unwrap().remove("curve_input");
-        let read: KeyNetConfig = serde_json::from_value(old).unwrap();
-        assert!(!read.curve_input);
+        assert!(!from_before::<KeyNetConfig>("curve_input").curve_input);
     }
 
     #[test]
@@ -767,24 +771,18 @@ mod tests {
     #[test]
     fn casts_get_a_ridge_per_member_by_default_but_not_in_bundles_from_before() {
         assert!(AudioNetConfig::default().ridge_cast);
-        let mut old = serde_json::to_value(AudioNetConfig::default()).unwrap();
-        old.as_object_mut().unwrap().remove("ridge_cast");
-        let read: AudioNetConfig = serde_json::from_value(old).unwrap();
-        assert!(!read.ridge_cast);
+        assert!(!from_before::<AudioNetConfig>("ridge_cast").ridge_cast);
     }
 
     #[test]
     fn casts_get_the_member_head_by_default_but_not_in_bundles_from_before() {
         assert!(AudioNetConfig::default().member_head);
-        let mut old = serde_json::to_value(AudioNetConfig::default()).unwrap();
-        old.as_object_mut().unwrap().remove("member_head");
-        let read: AudioNetConfig = serde_json::from_value(old).unwrap();
-        assert!(!read.member_head);
+        assert!(!from_before::<AudioNetConfig>("member_head").member_head);
         // A member head from before its rate moved at the rate of every other variable.
-        let mut old = serde_json::to_value(AudioNetConfig::default()).unwrap();
-        old.as_object_mut().unwrap().remove("member_head_rate");
-        let read: AudioNetConfig = serde_json::from_value(old).unwrap();
-        assert_eq!(read.member_head_rate, 1.0);
+        assert_eq!(
+            from_before::<AudioNetConfig>("member_head_rate").member_head_rate,
+            1.0
+        );
         for bad in [0.0, -1.0, f64::NAN, 1e3] {
             let mut c = TrainConfig::default();
             c.audio.member_head_rate = bad;
