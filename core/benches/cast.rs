@@ -98,8 +98,8 @@ fn argv_has(flag: &str) -> bool {
 fn cast(condition: bool) -> Character {
     let mut c = Character::new("duo", 24.0);
     c.cast = Some(Cast {
-        members: MEMBERS.iter().map(|(m, _)| m.to_string()).collect(),
         condition,
+        ..Cast::of_characters(MEMBERS.iter().map(|(m, _)| m.to_string()).collect())
     });
     c
 }

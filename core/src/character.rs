@@ -29,12 +29,21 @@ pub struct Character {
     pub cast: Option<Cast>,
 }
 
-/// Characters that share controllers, trained into one model.
+/// Characters that share controllers, trained into one model; or one character's manners (the
+/// ways its animators shape the same sounds), trained into one model that keys in the manner a
+/// shot names.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Cast {
-    /// The members, as publishes name them (`publish.json`'s `character`).
+    /// The members, as publishes name them: `publish.json`'s `character`, or its `manner` for a
+    /// cast by manner.
     pub members: Vec<String>,
+    /// What a member is: a character (the default), or a manner of this config's character.
+    #[serde(default, skip_serializing_if = "CastBy::is_character")]
+    pub by: CastBy,
+    /// A cast by manner: the manner of the shots and drops that name none (required there).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub default: Option<String>,
     /// Whether the networks are told which member speaks (one one-hot column per member beside
     /// the emotion weights). `false` trains one shared model that does not know: the "diluted"
     /// baseline the cast is measured against.
@@ -44,6 +53,35 @@ pub struct Cast {
 
 fn yes() -> bool {
     true
+}
+
+impl Cast {
+    /// A conditioned cast of the characters `members`.
+    pub fn of_characters(members: Vec<String>) -> Cast {
+        Cast {
+            members,
+            by: CastBy::Character,
+            default: None,
+            condition: true,
+        }
+    }
+}
+
+/// What a cast's members are (`[cast] by = "character" | "manner"`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum CastBy {
+    /// Characters that share controllers (publishes name them by `character`).
+    #[default]
+    Character,
+    /// Manners of one character (publishes name them by `manner`).
+    Manner,
+}
+
+impl CastBy {
+    fn is_character(&self) -> bool {
+        *self == CastBy::Character
+    }
 }
 
 /// A face part: the channels one set of networks animates.
@@ -115,12 +153,53 @@ impl Character {
     }
 
     /// Whether publishes of character `name` belong to this config: its own name, or one of the
-    /// cast's members.
+    /// cast's members (a cast by manner is of its own name).
     pub fn accepts(&self, name: &str) -> bool {
-        match &self.cast {
-            Some(cast) => cast.members.iter().any(|m| m == name),
-            None => self.name == name,
+        self.speakers().any(|s| s == name)
+    }
+
+    /// The characters whose publishes train this config and whose drops it keys: a cast's
+    /// members, else (a cast by manner too) its own name.
+    pub fn speakers(&self) -> impl Iterator<Item = &str> {
+        let members = match &self.cast {
+            Some(cast) if cast.by == CastBy::Character => cast.members.as_slice(),
+            _ => std::slice::from_ref(&self.name),
+        };
+        members.iter().map(String::as_str)
+    }
+
+    /// The cast by manner this config is, if it is one.
+    pub fn manners(&self) -> Option<&Cast> {
+        self.cast.as_ref().filter(|c| c.by == CastBy::Manner)
+    }
+
+    /// The member a take (or a drop) of `character` in `manner` belongs to: for a cast by
+    /// manner, the manner it names, else the cast's default; otherwise the character.
+    pub fn member_of<'a>(&'a self, character: &'a str, manner: Option<&'a str>) -> &'a str {
+        match self.manners() {
+            Some(cast) => manner.or(cast.default.as_deref()).unwrap_or_default(),
+            None => character,
         }
+    }
+
+    /// Why a publish in `manner` cannot be trained on, if so: a cast by manner knows only the
+    /// manners it lists (a character without manners ignores the label).
+    pub fn manner_problem(&self, manner: Option<&str>) -> Option<String> {
+        let cast = self.manners()?;
+        let m = manner?;
+        (!cast.members.iter().any(|x| x == m)).then(|| {
+            format!(
+                "its manner {m:?} is not one of {:?}'s manners ({}): publish it in one of them, \
+                 or add it to `cast.members`",
+                self.name,
+                cast.members.join(", ")
+            )
+        })
+    }
+
+    /// [`Self::member_of`] a take.
+    pub fn member<'a>(&'a self, take: &'a crate::dataset::Take) -> &'a str {
+        self.member_of(&take.character, take.manner.as_deref())
     }
 
     /// The width of the networks' condition: one weight per emotion, then one column per
@@ -223,7 +302,21 @@ fn validate_cast(cast: &Cast) -> std::result::Result<(), String> {
             return Err(format!("`cast.members` names {m:?} twice"));
         }
     }
-    Ok(())
+    match (cast.by, &cast.default) {
+        (CastBy::Manner, None) => Err(
+            "`cast.default` is missing: a cast by manner names the manner of the shots and drops \
+             that name none"
+                .into(),
+        ),
+        (CastBy::Manner, Some(d)) if !seen.contains(d.as_str()) => {
+            Err(format!("`cast.default` {d:?} is not one of `cast.members`"))
+        }
+        (CastBy::Character, Some(_)) => Err(
+            "`cast.default` is for a cast by manner: a cast of characters is told who speaks"
+                .into(),
+        ),
+        _ => Ok(()),
+    }
 }
 
 /// Case-insensitive glob match of the whole text: `*` any run (also empty), `?` one character.
@@ -335,6 +428,64 @@ mod tests {
         ] {
             let text = format!("name = \"duo\"\n[cast]\n{bad}\n");
             let e = Character::from_toml(&text, Path::new("duo.toml")).unwrap_err();
+            assert!(e.to_string().contains(says), "{bad}: {e}");
+        }
+    }
+
+    #[test]
+    fn a_cast_by_manner_is_one_character_whose_takes_name_their_manner() {
+        let text = r#"
+            name = "shirley"
+            [cast]
+            by = "manner"
+            members = ["pucker", "funnel"]
+            default = "pucker"
+        "#;
+        let c = Character::from_toml(text, Path::new("shirley.toml")).unwrap();
+        // Its publishes and drops are the character's own; the members are manners.
+        assert!(c.accepts("shirley") && !c.accepts("pucker"));
+        assert_eq!(c.speakers().collect::<Vec<_>>(), ["shirley"]);
+        assert_eq!(c.conditioned_members(), ["pucker", "funnel"]);
+        assert_eq!(c.member_of("shirley", Some("funnel")), "funnel");
+        assert_eq!(c.member_of("shirley", None), "pucker");
+        assert_eq!(c.manner_problem(Some("funnel")), c.manner_problem(None));
+        let problem = c.manner_problem(Some("round")).unwrap();
+        assert!(
+            problem.contains("\"round\" is not one of \"shirley\"'s manners (pucker, funnel)"),
+            "{problem}"
+        );
+        assert_eq!(
+            Character::new("ann", 24.0).manner_problem(Some("round")),
+            None
+        );
+        let sad: BTreeMap<String, f64> = [("sad".to_string(), 1.0)].into();
+        let cond = c.condition(&sad, c.member_of("shirley", Some("funnel")));
+        assert_eq!(cond[DEFAULT_EMOTIONS.len()..], [0.0, 1.0]);
+        // A cast of characters ignores a take's manner.
+        let duo = Character::from_toml(
+            "name = \"duo\"\n[cast]\nmembers = [\"ann\", \"bob\"]\n",
+            Path::new("duo.toml"),
+        )
+        .unwrap();
+        assert_eq!(duo.member_of("bob", Some("funnel")), "bob");
+        assert!(duo.manners().is_none() && c.manners().is_some());
+        for (bad, says) in [
+            (
+                "by = \"manner\"\nmembers = [\"a\"]",
+                "`cast.default` is missing",
+            ),
+            (
+                "by = \"manner\"\nmembers = [\"a\"]\ndefault = \"b\"",
+                "\"b\" is not one of",
+            ),
+            (
+                "members = [\"a\"]\ndefault = \"a\"",
+                "is for a cast by manner",
+            ),
+            ("by = \"mood\"\nmembers = [\"a\"]", "unknown variant `mood`"),
+        ] {
+            let text = format!("name = \"shirley\"\n[cast]\n{bad}\n");
+            let e = Character::from_toml(&text, Path::new("s.toml")).unwrap_err();
             assert!(e.to_string().contains(says), "{bad}: {e}");
         }
     }

@@ -56,7 +56,9 @@ pub fn coverage(character: &Character, takes: &[Take]) -> Vec<Coverage> {
     let mut out = Vec::new();
     if let Some(cast) = &character.cast {
         for member in &cast.members {
-            let own: Vec<&Take> = takes.iter().filter(|t| &t.character == member).collect();
+            let own: Vec<&Take> = (takes.iter())
+                .filter(|t| character.member(t) == member)
+                .collect();
             out.push(count(member, character, &own));
         }
     }
@@ -176,10 +178,7 @@ mod tests {
             styled_take(seed, 20.0, (24.0, 1001), 0.0, (who, &Style::default())).unwrap()
         };
         let mut c = Character::new("duo", 24.0);
-        c.cast = Some(Cast {
-            members: vec!["ann".into(), "bob".into()],
-            condition: true,
-        });
+        c.cast = Some(Cast::of_characters(vec!["ann".into(), "bob".into()]));
         let mut takes: Vec<Take> = (1..=15).map(|s| take(s, "ann")).collect();
         takes.push(take(20, "bob"));
         let covered = coverage(&c, &takes);

@@ -310,8 +310,12 @@ fn model_candidate(model: &Model, test: &Take, name: &str, keying: Keying) -> Re
     let opts = InferOptions {
         start_frame: test.audio_start_frame.round() as i64,
         keying,
-        // A cast's model keys the take for its own character.
+        // A cast's model keys the take for its own character, in its own manner.
         character: (!test.character.is_empty()).then(|| test.character.clone()),
+        settings: crate::formats::settings::Settings {
+            manner: test.manner.clone(),
+            ..Default::default()
+        },
         ..InferOptions::default()
     };
     let channels = model

@@ -15,6 +15,9 @@ pub struct Take {
     /// The character the take is of (`publish.json`'s `character`; empty where unknown): a
     /// cast's condition picks its member by it.
     pub character: String,
+    /// The manner the take was animated in (`publish.json`'s `manner`): a cast by manner's
+    /// condition picks its member by it.
+    pub manner: Option<String>,
     pub fps: f64,
     pub start_frame: i64,
     pub channels: Vec<String>,
@@ -64,6 +67,7 @@ impl Take {
         Ok(Take {
             name,
             character: String::new(),
+            manner: None,
             fps: anim.fps,
             start_frame: anim.start_frame,
             channels: anim.channels.iter().map(|c| c.name.clone()).collect(),
@@ -109,6 +113,7 @@ impl Take {
                 Take {
                     name: format!("{} [{}/{pieces}]", self.name, p + 1),
                     character: self.character.clone(),
+                    manner: self.manner.clone(),
                     fps: self.fps,
                     start_frame: start,
                     channels: self.channels.clone(),

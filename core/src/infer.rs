@@ -143,12 +143,14 @@ impl Model {
 
     /// The networks' condition at every frame `start_frame + i`: the emotion weights
     /// ([`controls::emotion_conditions`]), then, for a conditioned cast, the one-hot of
-    /// `character`. A cast's model without a member to condition on, or a character the model
-    /// was not trained for, is an error that names the ones it was.
+    /// `character` (of `manner`, or the cast's default, for a cast by manner). A cast's model
+    /// without a member to condition on, or a character or manner the model was not trained
+    /// for, is an error that names the ones it was.
     pub fn conditions(
         &self,
         emotion: Option<&crate::formats::settings::EmotionSpec>,
         character: Option<&str>,
+        manner: Option<&str>,
         start_frame: i64,
         frames: usize,
     ) -> Result<Vec<Vec<f32>>> {
@@ -158,32 +160,58 @@ impl Model {
             Some(cast) => format!("the cast {:?} of {}", c.name, cast.members.join(", ")),
             None => format!("character {:?}", c.name),
         };
-        let member = match character {
-            Some(name) if !(c.accepts(name) || c.cast.is_none() && name == c.name) => {
-                return Err(Error::Invalid(format!(
-                    "the model is for {}, not for {name:?}",
-                    trained_for()
-                )));
+        let member = match c.manners() {
+            Some(cast) => {
+                if let Some(name) = character.filter(|&n| n != c.name) {
+                    return Err(Error::Invalid(format!(
+                        "the model is for {:?}, not for {name:?}",
+                        c.name
+                    )));
+                }
+                let m = c.member_of(&c.name, manner);
+                if !cast.members.iter().any(|x| x == m) {
+                    return Err(Error::Invalid(format!(
+                        "the model of {:?} keys in the manners {}, not in {m:?}",
+                        c.name,
+                        cast.members.join(", ")
+                    )));
+                }
+                Some(m)
             }
-            None if !members.is_empty() => {
-                return Err(Error::Invalid(format!(
-                    "the model is for {}: name the character who speaks",
-                    trained_for()
-                )));
-            }
-            Some(name)
-                if members.iter().any(|m| m == name)
-                    && !self.header.manifest.iter().any(|t| t.character == name) =>
-            {
-                // Its condition column never saw a frame: what it would give is untrained.
-                return Err(Error::Invalid(format!(
-                    "the model of the cast {:?} was trained without a take of {name:?}: publish \
-                     a shot of {name:?} and retrain the cast",
-                    c.name
-                )));
-            }
-            other => other,
+            None => match (character, manner) {
+                (_, Some(m)) => {
+                    return Err(Error::Invalid(format!(
+                        "the model is for {}, which has no manners: drop the manner {m:?}",
+                        trained_for()
+                    )));
+                }
+                (Some(name), None) if !(c.accepts(name) || c.cast.is_none() && name == c.name) => {
+                    return Err(Error::Invalid(format!(
+                        "the model is for {}, not for {name:?}",
+                        trained_for()
+                    )));
+                }
+                (None, None) if !members.is_empty() => {
+                    return Err(Error::Invalid(format!(
+                        "the model is for {}: name the character who speaks",
+                        trained_for()
+                    )));
+                }
+                (other, None) => other,
+            },
         };
+        if let Some(name) = member
+            && members.iter().any(|m| m == name)
+            && !(self.header.manifest.iter())
+                .any(|t| c.member_of(&t.character, t.manner.as_deref()) == name)
+        {
+            // Its condition column never saw a frame: what it would give is untrained.
+            return Err(Error::Invalid(format!(
+                "the model of the cast {:?} was trained without a take of {name:?}: publish a \
+                 shot of {name:?} and retrain the cast",
+                c.name
+            )));
+        }
         let mut cond = controls::emotion_conditions(emotion, &c.emotions, start_frame, frames)?;
         for row in &mut cond {
             row.extend(
@@ -236,6 +264,7 @@ impl Model {
         let cond = self.conditions(
             opts.settings.emotion.as_ref(),
             opts.character.as_deref(),
+            opts.settings.manner.as_deref(),
             opts.start_frame,
             frames,
         )?;

@@ -65,6 +65,7 @@ fn sample_publish() -> Publish {
         audio: Some("audio.wav".into()),
         audio_start_frame: 1001.0,
         emotion: BTreeMap::from([("happy".to_string(), 1.0)]),
+        manner: Some("pucker".into()),
         files: BTreeMap::from([
             ("anim.json".to_string(), "a".repeat(64)),
             ("audio.wav".to_string(), "0123456789abcdef".repeat(4)),
@@ -76,6 +77,7 @@ fn sample_publish() -> Publish {
 fn sample_settings() -> Settings {
     Settings {
         character: Some("shirley".into()),
+        manner: Some("pucker".into()),
         emotion: Some(EmotionSpec::Keys(vec![
             EmotionKey {
                 frame: 0.0,
@@ -448,6 +450,7 @@ fn publish_errors() {
             Box::new(|v| v["emotion"] = serde_json::json!({"happy": -1.0})),
             &["weight of \"happy\" is negative"],
         ),
+        (Box::new(|v| v["manner"] = " ".into()), &["manner is empty"]),
         (
             Box::new(|v| v["published_at"] = "yesterday".into()),
             &["published_at \"yesterday\" is not an RFC 3339"],
@@ -693,6 +696,7 @@ fn settings_errors() {
             &["out of frame order or duplicate"],
         ),
         (r#""emotion": {"happy": -0.5}"#, &["negative"]),
+        (r#""manner": """#, &["manner is empty"]),
         (
             r#""filters": {"rate": 0}"#,
             &["filters.rate is 0; it must be 1 to 10000"],

@@ -5,8 +5,9 @@
 
 use std::sync::OnceLock;
 
-use audio2rig_core::character::{Cast, Character};
+use audio2rig_core::character::{Cast, CastBy, Character};
 use audio2rig_core::dataset::Take;
+use audio2rig_core::formats::settings::Settings;
 use audio2rig_core::infer::{InferOptions, Model};
 use audio2rig_core::nets::bundle::{KeyRate, KeySource};
 use audio2rig_core::nets::config::Calibrate;
@@ -17,10 +18,7 @@ use tch::Device;
 
 fn cast() -> Character {
     let mut c = Character::new("duo", 24.0);
-    c.cast = Some(Cast {
-        members: vec!["ann".into(), "bob".into()],
-        condition: true,
-    });
+    c.cast = Some(Cast::of_characters(vec!["ann".into(), "bob".into()]));
     c
 }
 
@@ -259,7 +257,9 @@ fn each_member_gets_the_key_rate_measured_on_its_own_takes() {
     let features = model.features(&audio, frames).unwrap();
     let mut raised = 0;
     for (m, who) in ["ann", "bob"].iter().enumerate() {
-        let cond = model.conditions(None, Some(who), 1001, frames).unwrap();
+        let cond = model
+            .conditions(None, Some(who), None, 1001, frames)
+            .unwrap();
         let dense = model.dense(&features, frames, &cond);
         let on_take = dense.iter().find(|d| d.part == "mouth").unwrap().key_rate;
         let fitted = rate.members[m];
@@ -368,4 +368,95 @@ fn a_hostile_calibration_is_refused() {
         assert!(msg.contains("its calibration is not"), "{msg}");
     }
     Bundle::from_bytes(&bundle.to_bytes().unwrap()).expect("the trained bundle reads back");
+}
+
+/// One character's two manners as a cast by manner: the takes say their manner (`publish.json`'s
+/// `manner`; one says none and counts as the default), and the model keys in the manner a drop
+/// names, else in the default.
+#[test]
+fn a_cast_by_manner_keys_in_the_manner_named_else_the_default() {
+    let mut sam = Character::new("sam", 24.0);
+    sam.cast = Some(Cast {
+        by: CastBy::Manner,
+        default: Some("small".into()),
+        ..Cast::of_characters(vec!["small".into(), "big".into()])
+    });
+    let mut takes = takes();
+    for (i, t) in takes.iter_mut().enumerate() {
+        // ann's small jaw, bob's big one; ann's second take names no manner.
+        t.manner = match (t.character.as_str(), i) {
+            ("ann", 2) => None,
+            ("ann", _) => Some("small".into()),
+            _ => Some("big".into()),
+        };
+        t.character = "sam".into();
+    }
+    // A manner the cast does not list is refused, naming the take.
+    let mut odd = takes.clone();
+    odd[1].manner = Some("round".into());
+    let e = train_on_cpu(&sam, &odd, cast_config(Calibrate::Off)).unwrap_err();
+    let e = e.to_string();
+    assert!(
+        e.contains(&odd[1].name) && e.contains("\"round\" is not one of \"sam\"'s manners"),
+        "{e}"
+    );
+    let bundle = train_on_cpu(&sam, &takes, cast_config(Calibrate::Off)).unwrap();
+    let h = &bundle.header;
+    assert_eq!(h.character.condition_len(), h.character.emotions.len() + 2);
+    let members: Vec<&String> = h.part("mouth").unwrap().metrics.members.keys().collect();
+    assert_eq!(members, ["big", "small"]);
+    let manners: Vec<Option<&str>> = h.manifest.iter().map(|t| t.manner.as_deref()).collect();
+    assert_eq!(manners, [Some("small"), Some("big"), None, Some("big")]);
+
+    let model = Model::new(&bundle, Device::Cpu).unwrap();
+    let audio = new_shot();
+    let keys = |character: Option<&str>, manner: Option<&str>| {
+        model.infer(
+            &audio,
+            &InferOptions {
+                start_frame: 1001,
+                character: character.map(String::from),
+                settings: Settings {
+                    manner: manner.map(String::from),
+                    ..Settings::default()
+                },
+                ..InferOptions::default()
+            },
+        )
+    };
+    let jaw = |manner| {
+        let keys = keys(None, Some(manner)).unwrap();
+        let jaw = keys.iter().find(|c| c.name == "jaw_ctrl.translateY");
+        let values: Vec<f64> = jaw.unwrap().keys.iter().map(|k| k.value).collect();
+        values.iter().copied().fold(f64::NEG_INFINITY, f64::max)
+            - values.iter().copied().fold(f64::INFINITY, f64::min)
+    };
+    let (small, big) = (jaw("small"), jaw("big"));
+    assert!(big > 1.3 * small, "big {big:.3} against small {small:.3}");
+    // No manner named: the default's keys, exactly; the character's own name is welcome.
+    assert_eq!(
+        keys(Some("sam"), None).unwrap(),
+        keys(None, Some("small")).unwrap()
+    );
+    let e = keys(None, Some("tiny")).unwrap_err().to_string();
+    assert!(e.contains("manners small, big, not in \"tiny\""), "{e}");
+    let e = keys(Some("ann"), None).unwrap_err().to_string();
+    assert!(e.contains("for \"sam\", not for \"ann\""), "{e}");
+    // A character's own model has no manners to key in.
+    let e = Model::new(trained(), Device::Cpu)
+        .unwrap()
+        .infer(
+            &audio,
+            &InferOptions {
+                character: Some("ann".into()),
+                settings: Settings {
+                    manner: Some("small".into()),
+                    ..Settings::default()
+                },
+                ..InferOptions::default()
+            },
+        )
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("has no manners"), "{e}");
 }

@@ -55,6 +55,7 @@ fn publish(root: &Path, scratch: &Path, shot: &str, seed: u64, seconds: f64) {
             audio: Some(&wav),
             audio_start_frame: 1001.0,
             emotion: Default::default(),
+            manner: None,
         },
     )
     .unwrap();

@@ -86,6 +86,8 @@ def test_keys_and_publish_round_trip():
         "2026-03-01T14:05:09Z",
     )
     assert formats.publish_from_str(formats.publish_to_bytes(p)) == p
+    p.manner = "pucker"
+    assert formats.publish_from_str(formats.publish_to_bytes(p)) == p
 
 
 def test_unknown_fields_are_ignored():
@@ -265,6 +267,7 @@ def make_python_fixture(out: Path) -> None:
         {"happy": 0.8, "sad": 0.2},
         {f: formats.sha256_file(str(out / f)) for f in ("anim.json", "audio.wav")},
         "2026-02-03T04:05:06Z",
+        manner="funnel",
     )
     formats.write_publish(str(out / "publish.json"), pub)
     formats.write_keys(

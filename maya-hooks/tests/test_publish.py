@@ -90,6 +90,7 @@ def test_publish_writes_a_complete_version(tmp_path: Path):
     assert sorted(os.listdir(folder)) == ["anim.json", "audio.wav", "publish.json"]
     pub = publish.verify(str(folder))
     assert pub.emotion == {"happy": 0.75, "sad": 0.25}
+    assert pub.manner is None
     assert (pub.audio, pub.audio_start_frame, pub.publish_version) == ("audio.wav", 1001.0, 1)
     assert formats.read_anim(str(folder / "anim.json")) == result.capture.anim
     assert (folder / "audio.wav").read_bytes() == (tmp_path / "line.wav").read_bytes()
@@ -100,6 +101,16 @@ def test_publish_writes_a_complete_version(tmp_path: Path):
     with pytest.raises(HookError, match="already published"):
         publish.publish(scene(tmp_path), layout, opts(version=1))
     assert layout.complete_versions("sq010", "sh0020", "shirley") == [1, 2]
+
+
+def test_publish_records_the_manner(tmp_path: Path):
+    layout = Layout(str(tmp_path / "show"))
+    folder = publish.publish(scene(tmp_path), layout, opts(manner="funnel")).folder
+    assert publish.verify(folder).manner == "funnel"
+    assert json.loads(Path(folder, "publish.json").read_text())["manner"] == "funnel"
+    with pytest.raises(HookError, match="manner"):
+        publish.publish(scene(tmp_path), layout, opts(manner="a/b"))
+    assert layout.complete_versions("sq010", "sh0020", "shirley") == [1]
 
 
 def test_publish_json_is_written_last(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):

@@ -6,6 +6,7 @@
 use std::time::Duration;
 
 use audio2rig_core::formats::keys;
+use audio2rig_core::formats::settings::{self, Settings};
 use audio2rig_core::synthetic::{ANN, BOB};
 use audio2rig_tests::daemon::{DaemonProc, Show, models, quick_config, wait_for};
 use audio2rig_tests::run_ok;
@@ -186,4 +187,95 @@ fn a_cast_trains_once_on_both_members_and_keys_each_in_its_own_style() {
         out.exists()
     });
     assert_eq!(keys::read(&out).expect("keys").model.version, 1);
+}
+
+/// One character's two manners (a cast by manner): the publishes say their manner, one training
+/// learns both, and each drop is keyed in the manner its settings name, else in the default.
+#[test]
+fn a_cast_by_manner_keys_each_drop_in_the_manner_it_names() {
+    let config = quick_config("")
+        .replace(
+            "[characters.sam]\nfps = 24.0\n",
+            "[characters.sam]\nfps = 24.0\n[characters.sam.cast]\nby = \"manner\"\n\
+             members = [\"small\", \"big\"]\ndefault = \"small\"\n",
+        )
+        .replace("quiet_period = \"800ms\"", "quiet_period = \"3s\"");
+    let show = Show::with_config(&config);
+    for (shot, manner, seed, style) in [
+        ("sh010", "small", 1, &ANN.1),
+        ("sh020", "big", 2, &BOB.1),
+        ("sh030", "small", 3, &ANN.1),
+        ("sh040", "big", 4, &BOB.1),
+    ] {
+        show.publish_in_manner("sq010", shot, ("sam", manner), (seed, 8.0), style);
+    }
+    let d = DaemonProc::start(&show.config);
+    wait_for(
+        "the first model of sam's manners, active",
+        Duration::from_secs(300),
+        Some(&d),
+        || models(&d, "sam").0 == Some(1),
+    );
+    std::thread::sleep(Duration::from_secs(4));
+    let list = model_list(&show);
+    assert_eq!(list.len(), 1, "one training: {list:#?}");
+    let members = list[0]["metrics"]["members"].as_object().expect("skills");
+    assert!(
+        members.contains_key("small") && members.contains_key("big"),
+        "{:#}",
+        list[0]
+    );
+    // One character's shots: status lists sam's, not a cast's members.
+    let status = run_ok(&["status", "--config", show.config.to_str().unwrap()]);
+    let status = String::from_utf8_lossy(&status.stdout);
+    assert!(
+        status.contains("sam") && !status.contains("cast of"),
+        "{status}"
+    );
+
+    // The same line: in sh010 with settings naming the big manner, in sh020 with none.
+    let drop_in = |shot: &str, manner: Option<&str>| {
+        if let Some(m) = manner {
+            std::fs::create_dir_all(show.drop_dir("sq010", shot)).unwrap();
+            let settings = Settings {
+                manner: Some(m.into()),
+                ..Settings::default()
+            };
+            settings::write(&show.drop_dir("sq010", shot).join("line.json"), &settings).unwrap();
+        }
+        show.drop_wav("sq010", shot, "line", 50, 8.0);
+    };
+    let long = Duration::from_secs(120);
+    let mut keyed = Vec::new();
+    for (shot, named, manner) in [("sh010", Some("big"), "big"), ("sh020", None, "small")] {
+        drop_in(shot, named);
+        let out = show.keys_path("sq010", shot, "line");
+        wait_for(&format!("{shot}'s key file"), long, Some(&d), || {
+            out.exists()
+        });
+        let k = keys::read(&out).expect("a valid key file");
+        assert_eq!(k.character, "sam");
+        // The key file says the manner it was keyed in, the default's where none was named.
+        assert_eq!(k.settings.manner.as_deref(), Some(manner));
+        keyed.push(k);
+    }
+    let (big, small) = (jaw_range(&keyed[0]), jaw_range(&keyed[1]));
+    assert!(
+        big > 1.3 * small,
+        "the big manner's jaw range {big:.3} against the small one's {small:.3}\n{}",
+        d.log()
+    );
+    // A manner the model does not know: an error file that names the ones it does.
+    drop_in("sh030", Some("tiny"));
+    let error = show.error_path("sq010", "sh030", "line");
+    wait_for("the unknown manner's error file", long, Some(&d), || {
+        error.exists()
+    });
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&error).unwrap()).unwrap();
+    let message = report["message"].as_str().unwrap_or_default();
+    assert!(
+        message.contains("manners small, big, not in \"tiny\""),
+        "{report:#}"
+    );
 }

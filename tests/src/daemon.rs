@@ -92,6 +92,44 @@ impl Show {
         style: &Style,
         audio_seed: u64,
     ) -> PathBuf {
+        self.publish_full(
+            seq,
+            shot,
+            (character, None),
+            (seed, seconds),
+            style,
+            audio_seed,
+        )
+    }
+
+    /// [`Show::publish_styled`], the publish naming the manner the shot was animated in.
+    pub fn publish_in_manner(
+        &self,
+        seq: &str,
+        shot: &str,
+        (character, manner): (&str, &str),
+        (seed, seconds): (u64, f64),
+        style: &Style,
+    ) -> PathBuf {
+        self.publish_full(
+            seq,
+            shot,
+            (character, Some(manner)),
+            (seed, seconds),
+            style,
+            seed,
+        )
+    }
+
+    fn publish_full(
+        &self,
+        seq: &str,
+        shot: &str,
+        (character, manner): (&str, Option<&str>),
+        (seed, seconds): (u64, f64),
+        style: &Style,
+        audio_seed: u64,
+    ) -> PathBuf {
         let s = synthetic::styled_shot(seed, seconds, FPS, 1001, 0.0, style);
         let anim = s.anim();
         let audio = synthetic::styled_shot(audio_seed, seconds, FPS, 1001, 0.0, style).audio;
@@ -102,6 +140,7 @@ impl Show {
         write_publish(
             &self.layout(),
             &PublishRequest {
+                manner,
                 seq,
                 shot,
                 character,

@@ -37,6 +37,11 @@ pub struct Publish {
     /// Emotion weights by name, e.g. `{"happy": 1.0}`; empty when unlabelled.
     #[serde(default)]
     pub emotion: BTreeMap<String, f64>,
+    /// How the shot was animated, where the character's animators differ (e.g. `"pucker"` for
+    /// rounded vowels shaped with the pucker, `"funnel"` with the funnels): a cast by manner
+    /// learns each as a member (docs/character.md, "Manners"). Absent: the cast's default.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub manner: Option<String>,
     /// sha256 (lower-case hex) of each file by file name; covers `anim` and `audio`.
     pub files: BTreeMap<String, String>,
     /// RFC 3339 time of publishing, e.g. `2026-03-01T14:05:09Z`.
@@ -61,6 +66,9 @@ impl Publish {
         }
         check_finite(self.audio_start_frame, || "audio_start_frame".into())?;
         check_weights(&self.emotion, "emotion")?;
+        if let Some(manner) = &self.manner {
+            check_component(manner, "manner")?;
+        }
         for (file, hash) in &self.files {
             check_component(file, "a file name in files")?;
             if hash.len() != 64

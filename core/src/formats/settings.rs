@@ -21,6 +21,10 @@ pub struct Settings {
     /// Animate for this character instead of the one the folder implies.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub character: Option<String>,
+    /// Key in this manner (a model of a cast by manner, docs/character.md "Manners"); absent:
+    /// the cast's default.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub manner: Option<String>,
     /// The emotion conditioning: constant weights or weights keyed over time.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub emotion: Option<EmotionSpec>,
@@ -234,6 +238,11 @@ impl Settings {
             && c.trim().is_empty()
         {
             return Err("character is empty".into());
+        }
+        if let Some(m) = &self.manner
+            && m.trim().is_empty()
+        {
+            return Err("manner is empty".into());
         }
         match &self.emotion {
             None => {}

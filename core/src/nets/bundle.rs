@@ -100,6 +100,9 @@ pub struct ManifestEntry {
     /// The take's character (a cast's member; empty in bundles from before casts).
     #[serde(default, skip_serializing_if = "String::is_empty")]
     pub character: String,
+    /// The manner the take's publish names (`publish.json`'s `manner`), if any.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub manner: Option<String>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

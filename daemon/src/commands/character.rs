@@ -384,6 +384,7 @@ mod tests {
                     audio: None,
                     audio_start_frame: 1001.0,
                     emotion,
+                    manner: None,
                 },
             )
             .unwrap();

@@ -128,6 +128,7 @@ fn publish_shot(root: &Path, i: usize, seconds: f64) -> anyhow::Result<PathBuf> 
             audio: Some(&wav),
             audio_start_frame: shot.start_frame as f64,
             emotion: shot.emotion.clone(),
+            manner: None,
         },
     )?;
     Ok(dir)

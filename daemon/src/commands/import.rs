@@ -34,6 +34,10 @@ pub enum ImportCommand {
         /// Import only these takes (file stems).
         #[arg(long = "take")]
         takes: Vec<String>,
+        /// The manner the takes were animated in (`publish.json`'s `manner`; docs/character.md,
+        /// "Manners").
+        #[arg(long)]
+        manner: Option<String>,
     },
     /// Live Link Face CSVs (60 fps ARKit); the emotion label is the CSV's folder name.
     Livelink {
@@ -57,11 +61,13 @@ pub fn run(command: ImportCommand) -> anyhow::Result<()> {
             seq,
             fps,
             takes,
+            manner,
         } => {
             let opts = FacegoodOptions {
                 seq,
                 fps,
                 takes,
+                manner,
                 ..FacegoodOptions::default()
             };
             import_facegood(&dir, &root, &character, &opts)?
@@ -130,6 +136,8 @@ pub struct FacegoodOptions {
     pub names: Option<PathBuf>,
     /// Emotion weights for every take; empty (the FACEGOOD data has no labels).
     pub emotion: BTreeMap<String, f64>,
+    /// The manner every take was animated in; none where the data does not say.
+    pub manner: Option<String>,
     /// Import only these takes (file stems); empty imports all.
     pub takes: Vec<String>,
     pub if_exists: IfExists,
@@ -145,6 +153,7 @@ impl Default for FacegoodOptions {
             node: "FgBlendShape".into(),
             names: None,
             emotion: BTreeMap::new(),
+            manner: None,
             takes: Vec::new(),
             if_exists: IfExists::Skip,
             patterns: Patterns::default(),
@@ -302,6 +311,7 @@ pub fn import_facegood_take(
             audio: Some(wav),
             audio_start_frame,
             emotion: opts.emotion.clone(),
+            manner: opts.manner.as_deref(),
         },
     )?;
     Ok(Some(dir))
@@ -388,6 +398,7 @@ pub fn import_livelink_csv(
             audio: None,
             audio_start_frame: opts.start_frame as f64,
             emotion: emotion.clone(),
+            manner: None,
         },
     )?;
     Ok(Some(dir))

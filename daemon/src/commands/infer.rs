@@ -47,6 +47,10 @@ pub struct InferArgs {
     /// Who speaks, for a cast's model (one of its members; docs/character.md, "Casts").
     #[arg(long)]
     pub character: Option<String>,
+    /// The manner to key in, for the model of a cast by manner [default: the settings', else
+    /// the cast's default] (docs/character.md, "Manners").
+    #[arg(long)]
+    pub manner: Option<String>,
     /// Frames to animate (default: the audio's length at the model's frame rate).
     #[arg(long)]
     pub frames: Option<usize>,
@@ -138,6 +142,7 @@ pub fn run(args: InferArgs, device: tch::Device) -> anyhow::Result<()> {
         let cond = model.conditions(
             settings.emotion.as_ref(),
             args.character.as_deref(),
+            settings.manner.as_deref(),
             start_frame,
             n,
         )?;
@@ -238,6 +243,9 @@ pub fn settings_from_args(args: &InferArgs) -> Result<Settings> {
         }
         keys.sort_by(|a, b| a.frame.total_cmp(&b.frame));
         s.emotion = Some(EmotionSpec::Keys(keys));
+    }
+    if let Some(m) = &args.manner {
+        s.manner = Some(m.clone());
     }
     if let Some(d) = args.key_density {
         s.key_density = Some(d);

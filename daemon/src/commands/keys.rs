@@ -137,6 +137,7 @@ mod fixtures {
             audio: Some("audio.wav".into()),
             audio_start_frame: shot.start_frame as f64,
             emotion: shot.emotion.clone(),
+            manner: None,
             files: [
                 ("anim.json", sha("anim.json")),
                 ("audio.wav", sha("audio.wav")),
@@ -233,6 +234,7 @@ mod fixtures {
             ("blender_bob", "sq020", "sh030")
         );
         assert_eq!(p.emotion.get("happy"), Some(&0.8));
+        assert_eq!(p.manner.as_deref(), Some("funnel"));
         let a = anim::read(&d.join(&p.anim)).unwrap();
         let wav = load_wav(&d.join(p.audio.as_deref().unwrap())).unwrap();
         publish::check_audio_range(&a, p.audio_start_frame, wav.duration_seconds(), &d).unwrap();

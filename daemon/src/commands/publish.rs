@@ -40,6 +40,10 @@ pub struct PublishArgs {
     /// grammar: docs/character.md, "Emotions").
     #[arg(long = "emotion", value_name = "NAME[=WEIGHT]")]
     pub emotion: Vec<String>,
+    /// How the shot was animated, where the character's animators differ (a cast by manner
+    /// learns each manner as a member; docs/character.md, "Manners").
+    #[arg(long)]
+    pub manner: Option<String>,
     /// The shot's first frame [default: the .anim's startTime, else its first key].
     #[arg(long)]
     pub start_frame: Option<i64>,
@@ -81,6 +85,7 @@ pub fn publish_anim(args: &PublishArgs) -> anyhow::Result<PathBuf> {
             audio: args.audio.as_deref(),
             audio_start_frame,
             emotion,
+            manner: args.manner.as_deref(),
         },
     )?;
     Ok(dir)
@@ -160,6 +165,7 @@ mod tests {
             audio,
             audio_start_frame: None,
             emotion: vec!["happy=0.75".into(), "sad=0.25".into()],
+            manner: Some("funnel".into()),
             start_frame: None,
             end_frame: None,
             version: None,
@@ -185,6 +191,7 @@ mod tests {
         assert_eq!(p.audio.as_deref(), Some("audio.wav"));
         assert_eq!(p.audio_start_frame, 0.0);
         assert_eq!(p.emotion["happy"], 0.75);
+        assert_eq!(p.manner.as_deref(), Some("funnel"));
         let a = anim::read(&dir.join("anim.json")).unwrap();
         assert_eq!((a.fps, a.start_frame, a.end_frame), (30.0, 0, 48));
         let funnel = a.channel("FgBlendShape.mouth_funnel_dl").unwrap();

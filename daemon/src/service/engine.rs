@@ -408,6 +408,14 @@ pub fn key_file(
     let channels = model.infer(audio, opts)?;
     let n = opts.frames.unwrap_or_else(|| model.frames_for(audio.len()));
     let h = &model.header;
+    let mut settings = opts.settings.clone();
+    if h.character.manners().is_some() {
+        // The manner in effect, the cast's default where the drop names none.
+        let manner = h
+            .character
+            .member_of(&h.character.name, settings.manner.as_deref());
+        settings.manner = Some(manner.to_string());
+    }
     let keys = KeyFile {
         fps: h.fps,
         start_frame: opts.start_frame,
@@ -421,7 +429,7 @@ pub fn key_file(
         audio: AudioRef {
             sha256: audio_sha256,
         },
-        settings: opts.settings.clone(),
+        settings,
         channels,
         units: None,
         curve_types: Default::default(),

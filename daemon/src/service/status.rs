@@ -214,7 +214,10 @@ async fn character_models(
     let mut per_character: BTreeMap<String, CharacterModels> = characters
         .iter()
         .map(|(name, c)| {
-            let members = c.cast.as_ref().map(|cast| cast.members.clone());
+            // A cast by manner is one character's shots: its lines are the character's.
+            let members = (c.cast.as_ref())
+                .filter(|_| c.manners().is_none())
+                .map(|cast| cast.members.clone());
             let models = CharacterModels {
                 members: members.unwrap_or_default(),
                 ..CharacterModels::none(name)

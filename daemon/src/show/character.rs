@@ -33,9 +33,9 @@ pub fn serving<'a>(
 /// The names whose publishes the model of the configured character `model` trains on (the
 /// inverse of [`serving`]): a cast's members, else the character itself.
 pub fn publishers<'a>(characters: &'a BTreeMap<String, Character>, model: &'a str) -> Vec<&'a str> {
-    match characters.get(model).and_then(|c| c.cast.as_ref()) {
-        Some(cast) => cast.members.iter().map(String::as_str).collect(),
-        None => vec![model],
+    match characters.get(model) {
+        Some(c) if c.cast.is_some() => c.speakers().collect(),
+        _ => vec![model],
     }
 }
 
@@ -45,7 +45,7 @@ pub fn speakers(characters: &BTreeMap<String, Character>) -> Vec<&str> {
     let mut names: Vec<&str> = characters
         .iter()
         .flat_map(|(name, c)| match &c.cast {
-            Some(cast) => cast.members.iter().map(String::as_str).collect(),
+            Some(_) => c.speakers().collect(),
             None => vec![name.as_str()],
         })
         .collect();
@@ -312,10 +312,10 @@ mod tests {
     fn a_casts_members_resolve_to_its_model() {
         let mut chars = configured(&["sam"]);
         let mut duo = Character::new("duo", 24.0);
-        duo.cast = Some(audio2rig_core::character::Cast {
-            members: vec!["ann".into(), "bob".into()],
-            condition: true,
-        });
+        duo.cast = Some(audio2rig_core::character::Cast::of_characters(vec![
+            "ann".into(),
+            "bob".into(),
+        ]));
         chars.insert("duo".into(), duo);
         assert_eq!(speakers(&chars), ["ann", "bob", "sam"]);
         assert_eq!(serving(&chars, "bob").map(|(m, _)| m), Some("duo"));
@@ -360,10 +360,9 @@ mod tests {
         // The only speaker (a one-member cast) is the API's fallback.
         let mut solo = BTreeMap::new();
         let mut cast = Character::new("trio", 24.0);
-        cast.cast = Some(audio2rig_core::character::Cast {
-            members: vec!["ann".into()],
-            condition: true,
-        });
+        cast.cast = Some(audio2rig_core::character::Cast::of_characters(vec![
+            "ann".into(),
+        ]));
         solo.insert("trio".to_string(), cast);
         assert_eq!(
             resolve(&Clues::default(), &solo, None, Rules::PREVIEW)

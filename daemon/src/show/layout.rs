@@ -601,6 +601,9 @@ pub struct PublishRequest<'a> {
     pub audio: Option<&'a Path>,
     pub audio_start_frame: f64,
     pub emotion: BTreeMap<String, f64>,
+    /// The manner the shot was animated in (`publish.json`'s `manner`; docs/character.md,
+    /// "Manners").
+    pub manner: Option<&'a str>,
 }
 
 fn check_name(what: &'static str, value: &str) -> Result<()> {
@@ -681,6 +684,7 @@ fn fill_publish(dir: &Path, version: u32, req: &PublishRequest<'_>) -> Result<()
         audio: req.audio.map(|_| AUDIO_FILE.to_string()),
         audio_start_frame: req.audio_start_frame,
         emotion: req.emotion.clone(),
+        manner: req.manner.map(str::to_string),
         files,
         published_at: publish::rfc3339_utc(SystemTime::now()),
     };
@@ -891,6 +895,7 @@ mod tests {
             audio: Some(&wav),
             audio_start_frame: 1001.0,
             emotion: BTreeMap::from([("happy".into(), 1.0)]),
+            manner: None,
         };
         let dir = write_publish(&l, &req).unwrap();
         assert_eq!(dir, l.publish_dir("sq010", "sh0020", "shirley", 1));
@@ -960,6 +965,7 @@ mod tests {
             audio: None,
             audio_start_frame: 0.0,
             emotion: BTreeMap::new(),
+            manner: None,
         };
         let dir = write_publish(&l, &req).unwrap();
         let text = fs::read_to_string(dir.join(PUBLISH_FILE)).unwrap();

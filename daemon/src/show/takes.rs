@@ -93,6 +93,7 @@ pub fn load(found: &Found) -> Result<Take> {
         p.emotion.clone(),
     )?;
     take.character = p.character.clone();
+    take.manner = p.manner.clone();
     Ok(take)
 }
 

@@ -82,6 +82,9 @@ class Publish:
     emotion: dict[str, float]
     files: dict[str, str]
     published_at: str
+    # How the shot was animated, where the character's animators differ (docs/character.md,
+    # "Manners"); None: the cast's default.
+    manner: str | None = None
 
 
 @dataclass
@@ -289,6 +292,9 @@ def publish_from_str(data: bytes | str, name: str = "<publish.json>") -> Publish
     audio = doc.obj.get("audio")
     if audio is not None and not isinstance(audio, str):
         doc.fail(f"expected a string or null, got {_kind(audio)}", "audio")
+    manner = doc.obj.get("manner")
+    if manner is not None and not isinstance(manner, str):
+        doc.fail(f"expected a string, got {_kind(manner)}", "manner")
     files_obj = doc.child("files")
     files = {}
     for k, v in files_obj.obj.items():
@@ -306,6 +312,7 @@ def publish_from_str(data: bytes | str, name: str = "<publish.json>") -> Publish
         emotion=doc.weights("emotion"),
         files=files,
         published_at=doc.string("published_at"),
+        manner=manner,
     )
     _check(publish_problems(p), name)
     return p
@@ -540,7 +547,9 @@ def publish_problems(p: Publish) -> str | None:
         return prob
     if not math.isfinite(p.audio_start_frame):
         return "audio_start_frame is not a finite number"
-    prob = weights_problem(p.emotion, "emotion")
+    prob = weights_problem(p.emotion, "emotion") or (
+        component_problem(p.manner, "manner") if p.manner is not None else None
+    )
     if prob:
         return prob
     for f, h in p.files.items():
@@ -720,6 +729,8 @@ def publish_to_bytes(p: Publish) -> bytes:
         "files": dict(sorted(p.files.items())),
         "published_at": p.published_at,
     }
+    if p.manner is not None:
+        doc["manner"] = p.manner
     return _dumps(doc, pretty=True)
 
 

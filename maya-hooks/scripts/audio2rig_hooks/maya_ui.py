@@ -44,6 +44,7 @@ TANGENT_FILTERS = ("model", "clamped", "flat", "linear")
 _VARS = {
     "root": "audio2rig_root",
     "character": "audio2rig_character",
+    "manner": "audio2rig_manner",
     "namespace": "audio2rig_namespace",
     "selection_set": "audio2rig_selection_set",
     "patterns": "audio2rig_patterns",
@@ -182,6 +183,7 @@ def settings_window(cmds: Any = None) -> None:
     for key, label in (
         ("root", "Show root"),
         ("character", "Character"),
+        ("manner", "Manner (empty: none)"),
         ("namespace", "Namespace"),
         ("selection_set", "Selection set"),
         ("patterns", "Name patterns"),
@@ -226,6 +228,7 @@ def publish_options(cmds: Any, layout: Layout, emotion: Mapping[str, float]) -> 
         shot=shot,
         character=character,
         emotion=dict(emotion),
+        manner=get_var(cmds, "manner") or None,
         selection_set=get_var(cmds, "selection_set") or None,
         patterns=patterns,
         namespace=namespace,

@@ -36,6 +36,9 @@ class PublishOptions:
     shot: str
     character: str
     emotion: Mapping[str, float] = field(default_factory=dict)
+    # How the shot was animated, where the character's animators differ: a cast by manner
+    # learns each manner apart (docs/character.md, "Manners").
+    manner: str | None = None
     selection_set: str | None = None
     patterns: Sequence[str] = ()
     namespace: str | None = None
@@ -168,6 +171,7 @@ def publish(scene: Scene, layout: Layout, opts: PublishOptions) -> PublishResult
         cap.anim.start_frame if audio_start is None else audio_start,
         opts.emotion,
         opts.version,
+        manner=opts.manner,
     )
     return PublishResult(folder, pub, cap)
 
@@ -205,6 +209,7 @@ def write_publish_folder(
     audio_start_frame: float,
     emotion: Mapping[str, float],
     version: int | None = None,
+    manner: str | None = None,
 ) -> tuple[str, Publish]:
     """Writes a publish version: `anim.json` and `audio.wav` first (each temp file + rename), then
     `publish.json` with their sha256, so whoever sees publish.json sees a complete version. The
@@ -218,7 +223,9 @@ def write_publish_folder(
     if problem:
         raise HookError(f"refusing to publish: {problem}")
     emotion = {k: float(v) for k, v in emotion.items()}
-    problem = formats.weights_problem(emotion, "emotion")
+    problem = formats.weights_problem(emotion, "emotion") or (
+        formats.component_problem(manner, "manner") if manner is not None else None
+    )
     if problem:
         raise HookError(problem)
     if audio is not None:
@@ -247,6 +254,7 @@ def write_publish_folder(
             emotion=emotion,
             files=files,
             published_at=utc_now(),
+            manner=manner,
         )
         formats.write_publish(os.path.join(folder, PUBLISH_FILE), pub)
     except BaseException:

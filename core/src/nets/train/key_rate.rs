@@ -56,7 +56,8 @@ pub(super) fn fit_key_rate(
 /// The conditioned cast's member whose take `take` is.
 pub(super) fn member_of(ctx: &PartContext, take: usize) -> Option<usize> {
     let members = ctx.character.conditioned_members();
-    members.iter().position(|m| *m == ctx.takes[take].character)
+    let member = ctx.character.member(&ctx.takes[take]);
+    members.iter().position(|m| m == member)
 }
 
 /// What the log says of the part's key rate.

@@ -101,6 +101,11 @@ pub fn train(input: &TrainInput, progress: &mut dyn Progress) -> Result<Bundle> 
         .config
         .validate()
         .map_err(|e| Error::Invalid(format!("training config: {e}")))?;
+    if let Some((take, problem)) = (input.takes.iter())
+        .find_map(|t| Some((t, input.character.manner_problem(t.manner.as_deref())?)))
+    {
+        return Err(Error::Invalid(format!("{}: {problem}", take.name)));
+    }
     let cuts = lone_shots(input);
     if cuts.is_empty() {
         return train_takes(input, progress);
@@ -114,10 +119,9 @@ pub fn train(input: &TrainInput, progress: &mut dyn Progress) -> Result<Bundle> 
                     "{} is {}'s only take with audio: cut into {pieces} pieces, each AudioNet \
                      holds one out",
                     take.name,
-                    if take.character.is_empty() {
-                        "the character"
-                    } else {
-                        &take.character
+                    match input.character.member(take) {
+                        "" => "the character",
+                        member => member,
                     },
                 ));
                 takes.extend(take.cut(pieces));
@@ -159,13 +163,14 @@ fn lone_shots(input: &TrainInput) -> Vec<(usize, usize)> {
     let config = &input.config;
     let chunk = config.audio.chunk.max(config.keys.chunk);
     let takes = input.takes;
+    let member = |i: usize| input.character.member(&takes[i]);
     let heard = |c: &str| {
-        (takes.iter())
-            .filter(|t| t.character == c && !t.audio.is_empty())
+        (0..takes.len())
+            .filter(|&j| member(j) == c && !takes[j].audio.is_empty())
             .count()
     };
     (0..takes.len())
-        .filter(|&i| !takes[i].audio.is_empty() && heard(&takes[i].character) == 1)
+        .filter(|&i| !takes[i].audio.is_empty() && heard(member(i)) == 1)
         .map(|i| {
             (
                 i,
@@ -208,10 +213,10 @@ fn train_takes(input: &TrainInput, progress: &mut dyn Progress) -> Result<Bundle
         .filter(|&i| feature_tensors[i].is_some())
         .collect();
     let holdouts = if with_audio.len() >= 2 {
-        let characters: Vec<&str> = takes.iter().map(|t| t.character.as_str()).collect();
+        let members: Vec<&str> = takes.iter().map(|t| input.character.member(t)).collect();
         held_out_takes(
             &with_audio,
-            &characters,
+            &members,
             input.validation,
             config.audio.members,
         )
@@ -399,6 +404,7 @@ fn manifest(input: &TrainInput, holdouts: &[usize]) -> Vec<ManifestEntry> {
             emotion: t.emotion.clone(),
             validation: holdouts.contains(&i),
             character: t.character.clone(),
+            manner: t.manner.clone(),
         })
         .collect()
 }

@@ -155,7 +155,9 @@ fn part_tensors(
         .iter()
         .zip(ctx.features)
         .map(|(take, f)| {
-            let cond = ctx.character.condition(&take.emotion, &take.character);
+            let cond = ctx
+                .character
+                .condition(&take.emotion, ctx.character.member(take));
             data::take_tensors(take, f.as_ref(), &cond, &targets, ctx.device)
         })
         .collect()
@@ -487,7 +489,7 @@ fn member_scores(
     let mut by_member: BTreeMap<&str, Vec<&HeldOut>> = BTreeMap::new();
     for (h, &take) in held.iter().zip(holdouts).filter(|(h, _)| h.channels() > 0) {
         by_member
-            .entry(ctx.takes[take].character.as_str())
+            .entry(ctx.character.member(&ctx.takes[take]))
             .or_default()
             .push(h);
     }

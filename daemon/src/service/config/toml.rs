@@ -379,7 +379,10 @@ impl Reader<'_> {
     fn check_casts(&self, characters: &BTreeMap<String, Character>) -> Result<(), ConfigError> {
         let mut member_of: BTreeMap<&str, &str> = BTreeMap::new();
         for (cast_name, c) in characters {
-            let Some(cast) = &c.cast else { continue };
+            // A cast by manner's members are manners of its own character, not speakers.
+            let Some(cast) = c.cast.as_ref().filter(|_| c.manners().is_none()) else {
+                continue;
+            };
             let key = format!("characters.{cast_name}.cast.members");
             for member in &cast.members {
                 if characters.contains_key(member) {

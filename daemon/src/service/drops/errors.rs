@@ -201,10 +201,7 @@ mod tests {
     #[test]
     fn a_sidecar_naming_a_cast_is_told_to_name_the_member() {
         let mut duo = Character::new("duo", 24.0);
-        duo.cast = Some(Cast {
-            members: vec!["ann".into(), "bob".into()],
-            condition: true,
-        });
+        duo.cast = Some(Cast::of_characters(vec!["ann".into(), "bob".into()]));
         let characters = BTreeMap::from([
             ("duo".to_string(), duo),
             ("sam".to_string(), Character::new("sam", 24.0)),

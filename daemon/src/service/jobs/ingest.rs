@@ -149,6 +149,9 @@ fn validate(
     if take.frame_count() == 0 {
         return Err("the animation has no frames".into());
     }
+    if let Some(problem) = character.manner_problem(take.manner.as_deref()) {
+        return Err(problem);
+    }
     let mut notes = Vec::new();
     if take.audio.is_empty() {
         notes.push("no audio: trains the pose model only".to_string());
