@@ -260,3 +260,12 @@ def test_publish_window_offers_the_models_emotions(tmp_path: Path):
     m.ui.clear()
     maya_ui.publish_window(m)
     assert [w["label"] for w in m.widgets("floatSliderGrp")] == ["calm", "furious"]
+
+
+def test_publish_options_carry_the_manner_from_the_settings(tmp_path: Path):
+    m = shot_maya(tmp_path)
+    layout = maya_ui.layout_for(m)
+    assert maya_ui.publish_options(m, layout, {}).manner is None
+    m.option_vars["audio2rig_manner"] = "oh"
+    opts = maya_ui.publish_options(m, layout, {"happy": 1.0})
+    assert (opts.character, opts.manner, dict(opts.emotion)) == ("shirley", "oh", {"happy": 1.0})
