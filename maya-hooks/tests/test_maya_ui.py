@@ -138,6 +138,7 @@ def test_preview_window_sliders_drive_the_daemon(
     assert maya_ui.PREVIEW_WINDOW in m.ui and len(daemon.requests) == 1
     assert daemon.requests[0]["path"] == str(tmp_path / "line.wav")
     assert daemon.requests[0]["character"] == "shirley"
+    assert "manner" not in daemon.requests[0].get("settings", {})
     sliders = {w["label"]: w for w in m.widgets("floatSliderGrp")}
     # A slider per emotion of the model (as its answer names them), not a fixed six.
     assert {"neutral", "sad", "smug"} <= set(sliders) and "happy" not in sliders
@@ -269,3 +270,17 @@ def test_publish_options_carry_the_manner_from_the_settings(tmp_path: Path):
     m.option_vars["audio2rig_manner"] = "oh"
     opts = maya_ui.publish_options(m, layout, {"happy": 1.0})
     assert (opts.character, opts.manner, dict(opts.emotion)) == ("shirley", "oh", {"happy": 1.0})
+
+
+def test_preview_asks_in_the_settings_manner(
+    tmp_path: Path, daemon: FakeDaemon, monkeypatch: pytest.MonkeyPatch
+):
+    daemon.respond = lambda req: (200, formats.keys_to_bytes(key_file()))
+    m = shot_maya(tmp_path)
+    m.option_vars["audio2rig_manner"] = "oh"
+    install_api(monkeypatch, m)
+    ctl = maya_ui.preview_window(m, DaemonClient(daemon.url))
+    assert daemon.requests[0]["settings"]["manner"] == "oh"
+    ctl.set_key_density(0.5)
+    last = daemon.requests[-1]["settings"]
+    assert (last["manner"], last["key_density"]) == ("oh", 0.5)

@@ -402,8 +402,11 @@ class PreviewController:
         emotions: Sequence[str] = DEFAULT_EMOTIONS,
         min_interval: float = 0.2,
         clock: Callable[[], float] = time.monotonic,
+        manner: str | None = None,
     ) -> None:
         self.session = session
+        # The manner a cast by manner keys in (the settings' field; None: the cast's default).
+        self.manner = manner
         self.emotion = {e: 0.0 for e in emotions}
         self.key_density = 1.0
         self.tangent = "model"
@@ -420,6 +423,7 @@ class PreviewController:
             tangent=self.tangent,
             rate=self.rate,
             value={"threshold": self.threshold} if self.threshold > 0 else None,
+            manner=self.manner,
         )
 
     def set_emotion(self, name: str, weight: float, dragging: bool = False) -> bool:
@@ -500,7 +504,7 @@ def preview_window(cmds: Any = None, client: DaemonClient | None = None) -> Prev
         get_var(cmds, "character") or None,
         confirm=confirm,
     )
-    ctl = PreviewController(session)
+    ctl = PreviewController(session, manner=get_var(cmds, "manner") or None)
 
     def guarded(f: Callable[..., object]) -> Callable[..., None]:
         def run(*args: object) -> None:

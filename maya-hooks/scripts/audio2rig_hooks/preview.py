@@ -142,9 +142,12 @@ def preview_settings(
     rate: int | None = None,
     value: Mapping[str, float] | None = None,
     smooth: Mapping[str, float] | None = None,
+    manner: str | None = None,
 ) -> dict[str, Any]:
     """Settings (the sidecar's fields) from the preview window's controls; absent = default."""
     out: dict[str, Any] = {}
+    if manner:
+        out["manner"] = manner
     if emotion is not None:
         out["emotion"] = {k: float(v) for k, v in emotion.items() if v > 0}
     if key_density is not None:
