@@ -469,8 +469,14 @@ mod tests {
             .map(|b| b.split("```").next().unwrap())
             .filter(|b| b.contains("name = \"shirley\""))
             .collect();
-        assert_eq!(examples.len(), 2);
-        let rig = Character::from_toml(examples[0], Path::new("rig.toml")).unwrap();
+        assert_eq!(examples.len(), 3);
+        // "Manners": shirley's two manners, one model.
+        let manners = Character::from_toml(examples[0], Path::new("manners.toml")).unwrap();
+        let cast = manners.manners().expect("a cast by manner");
+        assert_eq!(cast.members, ["pucker", "oh"]);
+        assert_eq!(manners.member_of("shirley", None), "pucker");
+        assert!(manners.accepts("shirley") && !manners.accepts("oh"));
+        let rig = Character::from_toml(examples[1], Path::new("rig.toml")).unwrap();
         let names: Vec<&str> = rig.parts.iter().map(|p| p.name.as_str()).collect();
         assert_eq!(names, ["jaw", "tongue", "mouth", "upper"]);
         assert_eq!(rig.part_of("jaw_ctrl.translateY").unwrap().name, "jaw");
@@ -480,7 +486,7 @@ mod tests {
         );
         assert!(rig.part_of("head_ctrl.rotateY").is_none());
         assert!(rig.part_of("eye_aim_ctrl.translateX").is_none());
-        let facegood = Character::from_toml(examples[1], Path::new("fg.toml")).unwrap();
+        let facegood = Character::from_toml(examples[2], Path::new("fg.toml")).unwrap();
         let defaults = Character::new("shirley", 30.0);
         assert_eq!(facegood, defaults);
     }
