@@ -185,7 +185,7 @@ impl Model {
                         trained_for()
                     )));
                 }
-                (Some(name), None) if !(c.accepts(name) || c.cast.is_none() && name == c.name) => {
+                (Some(name), None) if !c.accepts(name) => {
                     return Err(Error::Invalid(format!(
                         "the model is for {}, not for {name:?}",
                         trained_for()
