@@ -150,6 +150,7 @@ fn key_file() -> KeyFile {
         curve_types: Default::default(),
         emotions: Vec::new(),
         result_version: None,
+        notes: Vec::new(),
     }
 }
 

@@ -138,6 +138,7 @@ fn sample_keys() -> KeyFile {
         )]),
         emotions: vec!["happy".into(), "sad".into()],
         result_version: Some(2),
+        notes: vec!["keyed in the cast's default manner \"pucker\"".into()],
     }
 }
 
@@ -636,6 +637,23 @@ fn keys_errors() {
         }),
         "out/take.keys.json",
         &["start_frame", "beyond"],
+    );
+    let many = vec![serde_json::Value::from("n"); keys::MAX_NOTES + 1];
+    assert_err(
+        hostile(&|v| v["notes"] = many.clone().into()),
+        "out/take.keys.json",
+        &["33 notes, more than the 32 allowed"],
+    );
+    let long = "x".repeat(keys::MAX_NOTE_CHARS + 1);
+    assert_err(
+        hostile(&|v| v["notes"] = vec!["fine", long.as_str()].into()),
+        "out/take.keys.json",
+        &["notes[1] is empty or longer than 1000 characters"],
+    );
+    assert_err(
+        hostile(&|v| v["notes"] = vec![" "].into()),
+        "out/take.keys.json",
+        &["notes[0] is empty"],
     );
 }
 

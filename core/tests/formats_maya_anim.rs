@@ -83,6 +83,7 @@ fn key_file(fps: f64) -> KeyFile {
         curve_types: Default::default(),
         emotions: Vec::new(),
         result_version: None,
+        notes: Vec::new(),
     }
 }
 

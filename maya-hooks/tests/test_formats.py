@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 from pathlib import Path
 
 import pytest
@@ -88,6 +89,24 @@ def test_keys_and_publish_round_trip():
     assert formats.publish_from_str(formats.publish_to_bytes(p)) == p
     p.manner = "pucker"
     assert formats.publish_from_str(formats.publish_to_bytes(p)) == p
+
+
+def test_key_file_notes_round_trip_and_are_bounded():
+    kf = key_file(notes=['keyed in the cast\'s default manner "pucker"'])
+    assert formats.keys_from_str(formats.keys_to_bytes(kf)) == kf
+    assert b'"notes"' not in formats.keys_to_bytes(key_file())  # optional: left out when none
+    for notes, message in [
+        ([" "], "notes[0] is empty"),
+        (["ok", "x" * (formats.MAX_NOTE_CHARS + 1)], "notes[1] is empty or longer than 1000"),
+        (["n"] * (formats.MAX_NOTES + 1), "33 notes, more than the 32 allowed"),
+    ]:
+        doc = json.loads(formats.keys_to_bytes(key_file()))
+        doc["notes"] = notes
+        with pytest.raises(FormatError, match=re.escape(message)):
+            formats.keys_from_str(json.dumps(doc), "k.json")
+    doc["notes"] = "one note"
+    with pytest.raises(FormatError, match="notes: expected a list of strings"):
+        formats.keys_from_str(json.dumps(doc), "k.json")
 
 
 def test_unknown_fields_are_ignored():
@@ -195,6 +214,7 @@ def test_reads_the_rust_fixture():
     assert kf.curve_types["jaw_ctrl.translateY"] == "animCurveTL"
     assert kf.curve_types["head_ctrl.rotateY"] == "animCurveTA"
     assert kf.result_version == 1 and "happy" in kf.emotions
+    assert kf.notes == ["synthetic fixture: no model made these keys"]
     for c in anim.channels:
         assert c.keys == kf.channel(c.name).keys
         # The anim's samples are the curve the keys describe (the reduction rule within 0.02).

@@ -47,6 +47,13 @@ def test_missing_controllers_refuse_the_pull_or_are_listed():
     assert "not set: jaw_ctrl.translateY: no such controller in the scene" in report.summary()
 
 
+def test_the_key_files_notes_reach_the_pull_summary():
+    note = 'keyed in the cast\'s default manner "pucker", as nothing named a manner'
+    report = pull.pull(rig(), key_file(notes=[note]), PullOptions(namespace="shirley"))
+    assert f"  note: {note}" in report.summary().splitlines()
+    assert "note:" not in pull.pull(rig(), key_file(), PullOptions(namespace="shirley")).summary()
+
+
 def test_two_characters_without_a_namespace_is_ambiguous():
     with pytest.raises(MappingError, match="matches 2 controllers"):
         pull.pull(rig(), key_file(), PullOptions())

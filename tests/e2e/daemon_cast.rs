@@ -190,7 +190,8 @@ fn a_cast_trains_once_on_both_members_and_keys_each_in_its_own_style() {
 }
 
 /// One character's two manners (a cast by manner): the publishes say their manner, one training
-/// learns both, and each drop is keyed in the manner its settings name, else in the default.
+/// learns both, and each drop is keyed in the manner its settings name, else in its shot's
+/// published manner, else in the default, which the key file notes.
 #[test]
 fn a_cast_by_manner_keys_each_drop_in_the_manner_it_names() {
     let config = quick_config("")
@@ -201,13 +202,14 @@ fn a_cast_by_manner_keys_each_drop_in_the_manner_it_names() {
         )
         .replace("quiet_period = \"800ms\"", "quiet_period = \"3s\"");
     let show = Show::with_config(&config);
+    let mut publishes = Vec::new();
     for (shot, manner, seed, style) in [
         ("sh010", "small", 1, &ANN.1),
         ("sh020", "big", 2, &BOB.1),
         ("sh030", "small", 3, &ANN.1),
         ("sh040", "big", 4, &BOB.1),
     ] {
-        show.publish_in_manner("sq010", shot, ("sam", manner), (seed, 8.0), style);
+        publishes.push(show.publish_in_manner("sq010", shot, ("sam", manner), (seed, 8.0), style));
     }
     let d = DaemonProc::start(&show.config);
     wait_for(
@@ -233,12 +235,14 @@ fn a_cast_by_manner_keys_each_drop_in_the_manner_it_names() {
         "{status}"
     );
 
-    // The same line: in sh010 with settings naming the big manner, in sh020 with none.
-    let drop_in = |shot: &str, manner: Option<&str>| {
-        if let Some(m) = manner {
+    // The same line: in sh010 (published small) with settings naming the big manner, in sh020
+    // (published big) with none, and in sh050 (never published) naming only the character.
+    let drop_in = |shot: &str, character: Option<&str>, manner: Option<&str>| {
+        if character.is_some() || manner.is_some() {
             std::fs::create_dir_all(show.drop_dir("sq010", shot)).unwrap();
             let settings = Settings {
-                manner: Some(m.into()),
+                character: character.map(Into::into),
+                manner: manner.map(Into::into),
                 ..Settings::default()
             };
             settings::write(&show.drop_dir("sq010", shot).join("line.json"), &settings).unwrap();
@@ -247,26 +251,43 @@ fn a_cast_by_manner_keys_each_drop_in_the_manner_it_names() {
     };
     let long = Duration::from_secs(120);
     let mut keyed = Vec::new();
-    for (shot, named, manner) in [("sh010", Some("big"), "big"), ("sh020", None, "small")] {
-        drop_in(shot, named);
+    for (shot, character, named, manner) in [
+        ("sh010", None, Some("big"), "big"),
+        ("sh020", None, None, "big"),
+        ("sh050", Some("sam"), None, "small"),
+    ] {
+        drop_in(shot, character, named);
         let out = show.keys_path("sq010", shot, "line");
         wait_for(&format!("{shot}'s key file"), long, Some(&d), || {
             out.exists()
         });
         let k = keys::read(&out).expect("a valid key file");
         assert_eq!(k.character, "sam");
-        // The key file says the manner it was keyed in, the default's where none was named.
-        assert_eq!(k.settings.manner.as_deref(), Some(manner));
+        // The key file says the manner it was keyed in: the settings', else the shot's
+        // publish's, else the default's, which a note points out.
+        assert_eq!(k.settings.manner.as_deref(), Some(manner), "{shot}");
+        let defaulted = k
+            .notes
+            .iter()
+            .any(|n| n.contains("default manner \"small\""));
+        assert_eq!(defaulted, shot == "sh050", "{shot}: {:?}", k.notes);
         keyed.push(k);
     }
-    let (big, small) = (jaw_range(&keyed[0]), jaw_range(&keyed[1]));
+    let [named, published, small] = [0, 1, 2].map(|i| jaw_range(&keyed[i]));
+    for (what, big) in [("named", named), ("published", published)] {
+        assert!(
+            big > 1.3 * small,
+            "the big manner's jaw range ({what}) {big:.3} against the small one's {small:.3}\n{}",
+            d.log()
+        );
+    }
     assert!(
-        big > 1.3 * small,
-        "the big manner's jaw range {big:.3} against the small one's {small:.3}\n{}",
+        d.log().contains("keyed in the cast's default"),
+        "the log warns of the default\n{}",
         d.log()
     );
     // A manner the model does not know: an error file that names the ones it does.
-    drop_in("sh030", Some("tiny"));
+    drop_in("sh030", None, Some("tiny"));
     let error = show.error_path("sq010", "sh030", "line");
     wait_for("the unknown manner's error file", long, Some(&d), || {
         error.exists()
@@ -277,5 +298,51 @@ fn a_cast_by_manner_keys_each_drop_in_the_manner_it_names() {
     assert!(
         message.contains("manners small, big, not in \"tiny\""),
         "{report:#}"
+    );
+
+    // `infer` alike: the manner of the --reference publish (sh020's, big), else the default,
+    // which the key file notes and stderr says.
+    let bundle = show.dir.path().join("sam.a2r");
+    let (db, bundle_arg) = (show.database.to_str().unwrap(), bundle.to_str().unwrap());
+    run_ok(&["models", "export", "sam", "--db", db, "-o", bundle_arg]);
+    let wav = show.drop_dir("sq010", "sh020").join("line.wav");
+    let mut cli = Vec::new();
+    for reference in [Some(&publishes[1]), None] {
+        let out = show.dir.path().join(format!("cli{}.keys.json", cli.len()));
+        let mut args = vec![
+            "infer",
+            "--model",
+            bundle_arg,
+            "--wav",
+            wav.to_str().unwrap(),
+        ];
+        args.extend(["-o", out.to_str().unwrap()]);
+        if let Some(r) = reference {
+            args.extend(["--reference", r.to_str().unwrap()]);
+        }
+        let stderr = String::from_utf8_lossy(&run_ok(&args).stderr).to_string();
+        let k = keys::read(&out).expect("a valid key file");
+        let defaulted = reference.is_none();
+        assert_eq!(
+            k.settings.manner.as_deref(),
+            Some(if defaulted { "small" } else { "big" })
+        );
+        assert_eq!(!k.notes.is_empty(), defaulted, "{:?}", k.notes);
+        assert_eq!(
+            stderr.contains("note: keyed in the cast's default"),
+            defaulted,
+            "{stderr}"
+        );
+        cli.push(k);
+    }
+    // The same keys as the daemon's for sh020, which start at the shot's sound offset.
+    let values = |k: &keys::KeyFile| -> Vec<Vec<(f64, f64)>> {
+        let at = |f: f64| f - k.start_frame as f64;
+        let keys = |c: &keys::KeyChannel| c.keys.iter().map(|x| (at(x.frame), x.value)).collect();
+        k.channels.iter().map(keys).collect()
+    };
+    assert!(
+        values(&cli[0]) == values(&keyed[1]),
+        "the CLI keys sh020 as the daemon did"
     );
 }

@@ -286,6 +286,7 @@ fn write_truth_as_keys(truth: &anim::Anim, path: &Path) {
         curve_types: Default::default(),
         emotions: Vec::new(),
         result_version: None,
+        notes: Vec::new(),
     };
     keys::write(path, &file).unwrap();
 }

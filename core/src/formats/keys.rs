@@ -44,7 +44,15 @@ pub struct KeyFile {
     /// daemon writes have it).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub result_version: Option<u32>,
+    /// What the animator should know about these keys before using them (optional): a manner
+    /// the drop left to the cast's default, say. The Maya and Blender pulls print them.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub notes: Vec<String>,
 }
+
+/// At most this many notes, each at most this many characters: a key file is read from disk.
+pub const MAX_NOTES: usize = 32;
+pub const MAX_NOTE_CHARS: usize = 1000;
 
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct ModelRef {
@@ -109,6 +117,21 @@ impl KeyFile {
         check_unique_names(self.channels.iter().map(|c| c.name.as_str()))?;
         if self.result_version == Some(0) {
             return Err("result_version must be 1 or more".into());
+        }
+        if self.notes.len() > MAX_NOTES {
+            return Err(format!(
+                "{} notes, more than the {MAX_NOTES} allowed",
+                self.notes.len()
+            ));
+        }
+        if let Some(n) = self
+            .notes
+            .iter()
+            .position(|n| n.trim().is_empty() || n.chars().count() > MAX_NOTE_CHARS)
+        {
+            return Err(format!(
+                "notes[{n}] is empty or longer than {MAX_NOTE_CHARS} characters"
+            ));
         }
         check_described(
             self.units.as_ref(),

@@ -41,14 +41,15 @@ pub struct InferArgs {
     #[arg(long)]
     pub start_frame: Option<i64>,
     /// A publish version folder of the character: the key file takes the units and curve types
-    /// of its anim.json (what the .anim export writes in its header and curves).
+    /// of its anim.json (what the .anim export writes in its header and curves), and a cast by
+    /// manner keys in its manner unless --manner or the settings name one.
     #[arg(long, value_name = "PUBLISH_DIR")]
     pub reference: Option<PathBuf>,
     /// Who speaks, for a cast's model (one of its members; docs/character.md, "Casts").
     #[arg(long)]
     pub character: Option<String>,
     /// The manner to key in, for the model of a cast by manner [default: the settings', else
-    /// the cast's default] (docs/character.md, "Manners").
+    /// the --reference publish's, else the cast's default] (docs/character.md, "Manners").
     #[arg(long)]
     pub manner: Option<String>,
     /// Frames to animate (default: the audio's length at the model's frame rate).
@@ -111,9 +112,13 @@ pub struct Inferred {
 }
 
 pub fn run(args: InferArgs, device: tch::Device) -> anyhow::Result<()> {
-    let settings = settings_from_args(&args)?;
+    let mut settings = settings_from_args(&args)?;
     let bundle = Bundle::load(&args.model)?;
     let model = Model::new(&bundle, device)?;
+    let reference = args.reference.as_deref().map(read_reference).transpose()?;
+    if settings.manner.is_none() && model.header.character.manners().is_some() {
+        settings.manner = reference.as_ref().and_then(|(p, _)| p.manner.clone());
+    }
     if let Some(frames) = args.frames {
         audio2rig_core::limits::check_frames(frames, model.header.fps, "--frames")
             .map_err(anyhow::Error::msg)?;
@@ -149,8 +154,8 @@ pub fn run(args: InferArgs, device: tch::Device) -> anyhow::Result<()> {
         let dense = model.dense(&features, n, &cond);
         std::fs::write(path, serde_json::to_vec(&dense)?)?;
     }
-    if let Some(dir) = &args.reference {
-        inferred.keys.describe_from(&reference_anim(dir)?);
+    if let Some((_, anim)) = &reference {
+        inferred.keys.describe_from(anim);
     }
     keys::write(&args.out, &inferred.keys)?;
     let count: usize = inferred.keys.channels.iter().map(|c| c.keys.len()).sum();
@@ -165,6 +170,9 @@ pub fn run(args: InferArgs, device: tch::Device) -> anyhow::Result<()> {
         inferred.compute_seconds,
         inferred.audio_seconds / inferred.compute_seconds.max(1e-9)
     );
+    for note in &inferred.keys.notes {
+        eprintln!("note: {note}");
+    }
     if let Some(anim) = &args.anim {
         let path = anim
             .clone()
@@ -182,10 +190,16 @@ pub fn run(args: InferArgs, device: tch::Device) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The anim of a publish version folder (its publish.json names it).
-pub fn reference_anim(dir: &Path) -> Result<audio2rig_core::formats::anim::Anim> {
+/// A publish version folder's publish.json and the anim it names.
+fn read_reference(
+    dir: &Path,
+) -> Result<(
+    audio2rig_core::formats::publish::Publish,
+    audio2rig_core::formats::anim::Anim,
+)> {
     let publish = audio2rig_core::formats::publish::read(&dir.join("publish.json"))?;
-    audio2rig_core::formats::anim::read(&dir.join(&publish.anim))
+    let anim = audio2rig_core::formats::anim::read(&dir.join(&publish.anim))?;
+    Ok((publish, anim))
 }
 
 /// Infers keys for a WAV file with a loaded model.

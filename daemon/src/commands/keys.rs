@@ -181,6 +181,7 @@ mod fixtures {
                 .map(|e| e.to_string())
                 .collect(),
             result_version: Some(1),
+            notes: vec!["synthetic fixture: no model made these keys".into()],
         };
         key_file.describe_from(&anim);
         keys::write(&out.join("keys.json"), &key_file).unwrap();

@@ -395,6 +395,16 @@ pub fn infer(model: &Model, req: &InferRequest<'_>) -> Result<KeyFile> {
     )?)
 }
 
+/// The key file's note for keys made in the cast's default manner because nothing named one.
+fn default_manner_note(default: &str, manners: &[String]) -> String {
+    format!(
+        "keyed in the cast's default manner {default:?}, as nothing named a manner (the cast's: \
+         {}); keys in the wrong manner score far below keys in the right one, so name the shot's \
+         manner in its publish, the drop's settings or `infer --manner`",
+        manners.join(", ")
+    )
+}
+
 /// Keys for 16 kHz mono `audio` with a loaded model, as a validated key file that names the
 /// audio by `audio_sha256` and the model by `model_ref` (the CLI: the bundle's id and version;
 /// the daemon: its model store's). Used by `audio2rig infer` and the daemon alike.
@@ -409,11 +419,16 @@ pub fn key_file(
     let n = opts.frames.unwrap_or_else(|| model.frames_for(audio.len()));
     let h = &model.header;
     let mut settings = opts.settings.clone();
-    if h.character.manners().is_some() {
-        // The manner in effect, the cast's default where the drop names none.
+    let mut notes = Vec::new();
+    if let Some(cast) = h.character.manners() {
+        // The manner in effect, the cast's default where the drop names none: said in the key
+        // file, as a manner left unnamed scores far below one named (docs/character.md).
         let manner = h
             .character
             .member_of(&h.character.name, settings.manner.as_deref());
+        if settings.manner.is_none() {
+            notes.push(default_manner_note(manner, &cast.members));
+        }
         settings.manner = Some(manner.to_string());
     }
     let keys = KeyFile {
@@ -435,6 +450,7 @@ pub fn key_file(
         curve_types: Default::default(),
         emotions: h.character.emotions.clone(),
         result_version: None,
+        notes,
     };
     keys.validate()?;
     Ok(keys)

@@ -28,6 +28,9 @@ PUBLISH_FORMAT = "audio2rig-publish"
 KEYS_FORMAT = "audio2rig-keys"
 SETTINGS_FORMAT = "audio2rig-settings"
 VERSION = 1
+# A key file's notes, bounded as the daemon bounds them.
+MAX_NOTES = 32
+MAX_NOTE_CHARS = 1000
 _KNOWN = (ANIM_FORMAT, PUBLISH_FORMAT, KEYS_FORMAT, SETTINGS_FORMAT)
 # The optional `units` and `curve_types` fields (docs/formats.md): Maya's names.
 LINEAR_UNITS = ("mm", "cm", "m", "km", "in", "ft", "yd", "mi")
@@ -113,6 +116,9 @@ class KeyFile:
     curve_types: dict[str, str] = field(default_factory=dict)
     emotions: list[str] = field(default_factory=list)
     result_version: int | None = None
+    # What the animator should know before using the keys (a manner left to the cast's
+    # default, say): the pull prints them.
+    notes: list[str] = field(default_factory=list)
 
     def channel(self, name: str) -> KeyChannel | None:
         return next((c for c in self.channels if c.name == name), None)
@@ -347,6 +353,7 @@ def keys_from_str(data: bytes | str, name: str = "<keys.json>") -> KeyFile:
         curve_types=_curve_types(doc),
         emotions=_strings(doc, "emotions"),
         result_version=doc.integer("result_version") if "result_version" in doc.obj else None,
+        notes=_strings(doc, "notes"),
     )
     _check(keys_problems(kf), name)
     return kf
@@ -605,6 +612,11 @@ def keys_problems(kf: KeyFile) -> str | None:
             return p
     if kf.result_version is not None and kf.result_version < 1:
         return "result_version must be 1 or more"
+    if len(kf.notes) > MAX_NOTES:
+        return f"{len(kf.notes)} notes, more than the {MAX_NOTES} allowed"
+    for i, n in enumerate(kf.notes):
+        if not n.strip() or len(n) > MAX_NOTE_CHARS:
+            return f"notes[{i}] is empty or longer than {MAX_NOTE_CHARS} characters"
     return _unique_problem(c.name for c in kf.channels) or _described_problem(
         kf.units, kf.curve_types, [c.name for c in kf.channels]
     )
@@ -758,6 +770,8 @@ def keys_to_bytes(kf: KeyFile) -> bytes:
         doc["emotions"] = list(kf.emotions)
     if kf.result_version is not None:
         doc["result_version"] = kf.result_version
+    if kf.notes:
+        doc["notes"] = list(kf.notes)
     return _dumps(doc, pretty=True)
 
 

@@ -121,7 +121,8 @@ def plan(
         raise HookError(
             "none of the file's channels maps onto the scene:\n  " + "\n  ".join(mapping.problems())
         )
-    notes = []
+    # The daemon's notes first (keys made in a cast's default manner, say), then the pull's own.
+    notes = list(keys.notes)
     scale = scene_fps / keys.fps
     if abs(scale - 1.0) > 1e-9:
         notes.append(f"retimed from {keys.fps:g} to {scene_fps:g} fps (same seconds)")

@@ -291,13 +291,27 @@ enum Failure {
     Retryable(String, &'static str),
 }
 
-/// The reference publish's audio start frame and anim (units, curve types); a publish that
-/// cannot be read is logged and the key file goes without them.
-fn read_reference(reference: &Reference) -> Option<(f64, audio2rig_core::formats::anim::Anim)> {
+/// What a drop takes from its reference publish: the anim's units and curve types, and from
+/// the drop's own shot the sound offset and the manner.
+struct Published {
+    same_shot: bool,
+    audio_start_frame: f64,
+    manner: Option<String>,
+    anim: audio2rig_core::formats::anim::Anim,
+}
+
+/// The reference publish, read; one that cannot be read is logged and the key file goes
+/// without it.
+fn read_reference(reference: &Reference) -> Option<Published> {
     let read = || -> audio2rig_core::Result<_> {
         let publish = audio2rig_core::formats::publish::read(&reference.dir.join(PUBLISH_FILE))?;
         let anim = audio2rig_core::formats::anim::read(&reference.dir.join(&publish.anim))?;
-        Ok((publish.audio_start_frame, anim))
+        Ok(Published {
+            same_shot: reference.same_shot,
+            audio_start_frame: publish.audio_start_frame,
+            manner: publish.manner,
+            anim,
+        })
     };
     read()
         .map_err(|e| {
@@ -338,20 +352,24 @@ fn infer_blocking(
             "Export the WAV again and drop it again.",
         )
     })?;
-    // Units and curve types from the character's publishes; the sound offset from the sidecar,
-    // else from the shot's publish, else 0.
-    let published = reference.and_then(|r| Some((r.same_shot, read_reference(r)?)));
-    let shot_start = published
-        .as_ref()
-        .and_then(|(same_shot, (start, _))| same_shot.then_some(start.round() as i64));
-    let start_frame = p.settings.start_frame.or(shot_start).unwrap_or(0);
+    // Units and curve types from the character's publishes; the sound offset and the manner
+    // from the sidecar, else from the shot's publish, else 0 and the cast's default.
+    let published = reference.and_then(read_reference);
+    let shot = published.as_ref().filter(|r| r.same_shot);
+    let start_frame = (p.settings.start_frame)
+        .or(shot.map(|r| r.audio_start_frame.round() as i64))
+        .unwrap_or(0);
+    let mut settings = p.settings.clone();
+    if settings.manner.is_none() {
+        settings.manner = shot_manner(character, shot.and_then(|r| r.manner.as_deref()));
+    }
     let mut keys = engine::infer(
         &loaded.model,
         &InferRequest {
             character,
             member: p.member.as_deref(),
             audio: &audio,
-            settings: &p.settings,
+            settings: &settings,
             audio_sha256: &p.wav_sha256,
             model: ModelRef {
                 id: loaded.id.clone(),
@@ -369,10 +387,36 @@ fn infer_blocking(
             "Check the settings sidecar; if it persists, report it with this file.",
         ),
     })?;
-    if let Some((_, (_, anim))) = &published {
-        keys.describe_from(anim);
+    if let Some(r) = &published {
+        keys.describe_from(&r.anim);
     }
     write_results(roots, p, keys, maya)
+}
+
+/// The manner a drop that names none is keyed in: its shot's published one, where the cast keys
+/// in it (a manner the cast has dropped since is logged and left out), else none: the cast's
+/// default, which the key file notes and the log warns of.
+fn shot_manner(
+    character: &audio2rig_core::character::Character,
+    published: Option<&str>,
+) -> Option<String> {
+    let cast = character.manners()?;
+    match published {
+        Some(m) if character.manner_problem(Some(m)).is_none() => {
+            info!(target: LOG, manner = m, "keyed in the manner of the shot's publish");
+            return Some(m.to_string());
+        }
+        Some(m) => {
+            warn!(target: LOG, manner = m, "the shot's publish names a manner the cast no longer lists");
+        }
+        None => {}
+    }
+    warn!(
+        target: LOG,
+        default = cast.default.as_deref().unwrap_or_default(),
+        "no manner named by the drop's settings or the shot's publish: keyed in the cast's default"
+    );
+    None
 }
 
 /// The key file (a new version of the drop's result), and the `.anim` and its selection `.mel`
