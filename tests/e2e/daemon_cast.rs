@@ -227,13 +227,18 @@ fn a_cast_by_manner_keys_each_drop_in_the_manner_it_names() {
         "{:#}",
         list[0]
     );
-    // One character's shots: status lists sam's, not a cast's members.
+    // One character's shots: status lists sam's, not a cast's members, and each manner's
+    // shots in the model (two of 8 s each).
     let status = run_ok(&["status", "--config", show.config.to_str().unwrap()]);
     let status = String::from_utf8_lossy(&status.stdout);
     assert!(
         status.contains("sam") && !status.contains("cast of"),
         "{status}"
     );
+    for manner in ["small (default)", "big           "] {
+        let line = format!("    {manner} 2 shot(s), 0.3 min of audio in v1");
+        assert!(status.contains(&line), "{line:?} in\n{status}");
+    }
 
     // The same line: in sh010 (published small) with settings naming the big manner, in sh020
     // (published big) with none, and in sh050 (never published) naming only the character.

@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 
 use audio2rig_core::character::Character;
 
-use crate::service::jobs::train::TrainedOn;
+use crate::service::jobs::train::{MemberData, TrainedOn};
 use crate::service::state::{Handle, RecentError};
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -74,6 +74,13 @@ pub struct CharacterModels {
     /// A cast's members (one model keys them all; their shots are the cast's data).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub members: Vec<String>,
+    /// A cast by manner's manners, the default first (one character's shots, told apart by
+    /// their publishes' `manner`).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub manners: Vec<String>,
+    /// The newest model's data per member of a cast (and per manner).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub member_data: BTreeMap<String, MemberData>,
     /// Why the character's latest training died, when it did (it is retried at the next
     /// publish, the next start and every night).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -200,6 +207,8 @@ impl CharacterModels {
             versions: 0,
             rejected: 0,
             members: Vec::new(),
+            manners: Vec::new(),
+            member_data: BTreeMap::new(),
             training_error: None,
             data_warnings: Vec::new(),
         }
@@ -218,8 +227,15 @@ async fn character_models(
             let members = (c.cast.as_ref())
                 .filter(|_| c.manners().is_none())
                 .map(|cast| cast.members.clone());
+            let manners = c.manners().map(|cast| {
+                let mut manners = cast.members.clone();
+                // The default first: `render` marks it.
+                manners.sort_by_key(|m| Some(m) != cast.default.as_ref());
+                manners
+            });
             let models = CharacterModels {
                 members: members.unwrap_or_default(),
+                manners: manners.unwrap_or_default(),
                 ..CharacterModels::none(name)
             };
             (name.clone(), models)
@@ -232,6 +248,7 @@ async fn character_models(
         entry.versions += 1;
         if entry.latest_version.is_none_or(|v| m.version > v) {
             entry.data_warnings = TrainedOn::data_warnings_of(&m.manifest);
+            entry.member_data = TrainedOn::members_of(&m.manifest);
         }
         entry.latest_version = Some(entry.latest_version.unwrap_or(0).max(m.version));
         match m.state {
@@ -495,6 +512,24 @@ fn render_models(out: &mut String, r: &StatusReport) {
             for member in &m.members {
                 let _ = writeln!(out, "    {member:<14} shots: {}", shots_of(member));
             }
+        }
+        // A cast by manner: each manner's shots in the newest model (the database does not
+        // know a shot's manner).
+        for (i, manner) in m.manners.iter().enumerate() {
+            let name = if i == 0 {
+                format!("{manner} (default)")
+            } else {
+                manner.clone()
+            };
+            let data = match (m.member_data.get(manner), m.latest_version) {
+                (Some(d), Some(v)) => format!(
+                    "{} shot(s), {:.1} min of audio in v{v}",
+                    d.shots, d.audio_minutes
+                ),
+                (None, Some(v)) => format!("no shots in v{v}"),
+                (_, None) => "no model yet".into(),
+            };
+            let _ = writeln!(out, "    {name:<14} {data}");
         }
         if let Some(e) = &m.training_error {
             let _ = writeln!(out, "  {:<16} training failed: {e}", "");

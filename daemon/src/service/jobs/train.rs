@@ -55,6 +55,48 @@ pub struct TrainedOn {
     /// newest model's.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub data_warnings: Vec<String>,
+    /// A cast's data member by member (`status` shows a cast by manner's from the newest
+    /// model, as the shots' manners are in their publishes, not the database).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub members: BTreeMap<String, MemberData>,
+}
+
+/// One member's training data.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MemberData {
+    /// Shots with audio.
+    pub shots: usize,
+    pub audio_minutes: f64,
+}
+
+/// What a training's data amounts to: the too-little-data warnings, and a cast's members' data.
+pub struct DataSummary {
+    pub warnings: Vec<String>,
+    pub members: BTreeMap<String, MemberData>,
+}
+
+impl DataSummary {
+    fn of(
+        character: &audio2rig_core::character::Character,
+        takes: &[audio2rig_core::dataset::Take],
+    ) -> Self {
+        let coverage = coverage(character, takes);
+        let members = (character.cast.iter())
+            .flat_map(|cast| &cast.members)
+            .filter_map(|m| coverage.iter().find(|c| &c.character == m))
+            .map(|c| {
+                let data = MemberData {
+                    shots: c.shots,
+                    audio_minutes: c.audio_minutes,
+                };
+                (c.character.clone(), data)
+            })
+            .collect();
+        DataSummary {
+            warnings: coverage.iter().flat_map(Coverage::warnings).collect(),
+            members,
+        }
+    }
 }
 
 impl TrainedOn {
@@ -82,6 +124,15 @@ impl TrainedOn {
             .other
             .get("data_warnings")
             .and_then(|v| Vec::<String>::deserialize(v).ok())
+            .unwrap_or_default()
+    }
+
+    /// A cast's members' data a manifest records (none for models from before it was).
+    pub fn members_of(manifest: &TrainingManifest) -> BTreeMap<String, MemberData> {
+        manifest
+            .other
+            .get("members")
+            .and_then(|v| BTreeMap::deserialize(v).ok())
             .unwrap_or_default()
     }
 
@@ -210,7 +261,7 @@ async fn train(h: Handle, ctx: JobContext, p: TrainPayload) -> Result<serde_json
     }
     let parent = parent_model(&h, &p).await;
     let started = std::time::Instant::now();
-    let (trained, failed, warnings) =
+    let (trained, failed, data) =
         run_training(&h, &ctx, character, &shots, parent.as_ref()).await?;
     for (shot, reason) in &failed {
         let _ = h
@@ -234,7 +285,7 @@ async fn train(h: Handle, ctx: JobContext, p: TrainPayload) -> Result<serde_json
     let skill = trained.skill;
     // A cast's gate compares these member by member; the log says them beside the mean.
     let members = trained.member_skills.clone();
-    let version = save(&h, &p, parent.as_ref(), (trained, warnings), &used, started).await?;
+    let version = save(&h, &p, parent.as_ref(), (trained, data), &used, started).await?;
     inc(&h.metrics.trainings);
     let result = promote(&h, &p.character, version, skill).await?;
     if let Err(e) = h
@@ -272,11 +323,11 @@ async fn parent_model(h: &Handle, p: &TrainPayload) -> Option<ModelBundle> {
 }
 
 /// What a training task gives back: the trained model (or why not), the shots whose takes could
-/// not be read (and why), and what the data was too little for.
+/// not be read (and why), and what the data amounts to.
 type Training = (
     engine::Result<engine::Trained>,
     Vec<(Shot, String)>,
-    Vec<String>,
+    DataSummary,
 );
 
 /// The takes read and the networks trained off the async workers; stopped at the next check
@@ -301,11 +352,8 @@ async fn run_training(
         super::blocking("training task", move || {
             let (takes, publish_sha256, failed) = load_takes(&roots, &paths, &shots);
             // Too little data trains anyway (a first model beats none), but says so.
-            let warnings: Vec<String> = coverage(&character, &takes)
-                .iter()
-                .flat_map(Coverage::warnings)
-                .collect();
-            for w in &warnings {
+            let data = DataSummary::of(&character, &takes);
+            for w in &data.warnings {
                 warn!(target: LOG, character = %character.name, "too little data: {w}");
             }
             let trained = engine::train(&TrainRequest {
@@ -318,7 +366,7 @@ async fn run_training(
                 steps,
                 cancel: &cancel,
             });
-            (trained, failed, warnings)
+            (trained, failed, data)
         })
     };
     tokio::select! {
@@ -337,7 +385,7 @@ async fn save(
     h: &Handle,
     p: &TrainPayload,
     parent: Option<&ModelBundle>,
-    (trained, data_warnings): (engine::Trained, Vec<String>),
+    (trained, data): (engine::Trained, DataSummary),
     used: &[&Shot],
     started: std::time::Instant,
 ) -> Result<u32, JobError> {
@@ -350,7 +398,8 @@ async fn save(
         },
         engine: engine::ENGINE.into(),
         training_seconds: started.elapsed().as_secs_f64(),
-        data_warnings,
+        data_warnings: data.warnings,
+        members: data.members,
     }
     .to_other()
     .map_err(|e| JobError::permanent(format!("cannot record the training: {e}")))?;
