@@ -1056,6 +1056,33 @@ class FakeMaya:
 
     # --- UI widgets: recorded, named, their callbacks kept for tests to fire ---
 
+    def cmd_optionMenuGrp(self, *args: Any, **kwargs: Any) -> Any:
+        """As Maya documents optionMenu(Grp): the items are the menuItems parented to its
+        `|OptionMenu`; `select` is the chosen item's index, the first being 1 (and chosen until
+        another is), `value` the chosen item's label. Editing either to an item that is not
+        there is an error."""
+        name = args[0] if args and isinstance(args[0], str) else None
+        if name is None or not (kwargs.get("query") or kwargs.get("edit")):
+            return self._widget("optionMenuGrp", args, kwargs)
+        items = [
+            w["label"] for w in self.widgets("menuItem") if w.get("parent") == f"{name}|OptionMenu"
+        ]
+        widget = self.ui[name]
+        chosen = widget.get("select") or (1 if items else 0)
+        if kwargs.get("query"):
+            if kwargs.get("select"):
+                return chosen
+            if kwargs.get("value"):
+                return items[chosen - 1] if chosen else ""
+            return self._widget("optionMenuGrp", args, kwargs)
+        if "value" in kwargs:
+            if kwargs["value"] not in items:
+                raise MayaError(f"optionMenuGrp {name}: no item {kwargs['value']!r}")
+            kwargs["select"] = items.index(kwargs.pop("value")) + 1
+        if "select" in kwargs and not 1 <= kwargs["select"] <= len(items):
+            raise MayaError(f"optionMenuGrp {name}: no item {kwargs['select']}")
+        return self._widget("optionMenuGrp", args, kwargs)
+
     def _widget(self, kind: str, args: tuple[Any, ...], kwargs: dict[str, Any]) -> Any:
         name = args[0] if args and isinstance(args[0], str) else None
         if kwargs.get("exists"):

@@ -4,6 +4,7 @@ the daemon through its slider callbacks."""
 
 from __future__ import annotations
 
+import json
 import runpy
 import sys
 import types
@@ -14,6 +15,7 @@ import pytest
 
 from audio2rig_hooks import formats, maya_ui
 from audio2rig_hooks.curves import Key
+from audio2rig_hooks.errors import DaemonError
 from audio2rig_hooks.preview import DaemonClient
 from conftest import HOOKS, FakeDaemon
 from fake_maya import FakeMaya, FakeMel, install_api
@@ -284,3 +286,69 @@ def test_preview_asks_in_the_settings_manner(
     ctl.set_key_density(0.5)
     last = daemon.requests[-1]["settings"]
     assert (last["manner"], last["key_density"]) == ("oh", 0.5)
+
+
+def status_body(manners: list[str]) -> bytes:
+    """`GET /status` as the daemon answers it (daemon/src/service/status.rs: `models[]` with
+    each character's `manners`, the default first; none for a character without)."""
+    model = {"character": "shirley", "versions": 1, "rejected": 0}
+    if manners:
+        model["manners"] = manners
+    return json.dumps({"queue": {}, "models": [model, {"character": "sam"}]}).encode()
+
+
+def test_publish_window_offers_the_cast_manners(
+    tmp_path: Path, daemon: FakeDaemon, monkeypatch: pytest.MonkeyPatch
+):
+    daemon.respond_get = lambda path: (200, status_body(["pucker", "oh"]))
+    published: list[Any] = []
+
+    class Published:
+        def summary(self) -> str:
+            return "published"
+
+    monkeypatch.setattr(
+        maya_ui, "publish", lambda scene, layout, opts: published.append(opts) or Published()
+    )
+    m = shot_maya(tmp_path)
+    m.option_vars["audio2rig_manner"] = "oh"
+    maya_ui.publish_window(m, DaemonClient(daemon.url))
+    assert daemon.requests[-1]["_path"] == "/status"
+    (menu,) = [n for n, w in m.ui.items() if w.get("label") == "Manner of this shot"]
+    items = [w["label"] for w in m.widgets("menuItem") if w["parent"] == f"{menu}|OptionMenu"]
+    assert items == ["pucker (default)", "oh"]
+    assert m.cmd_optionMenuGrp(menu, query=True, value=True) == "oh"  # the settings' manner
+    m.cmd_optionMenuGrp(menu, edit=True, select=1)
+    publish = next(w for w in m.widgets("button") if w["label"] == "Publish")
+    publish["command"]()
+    # The shot is published in the manner chosen, which the settings (and the preview) keep.
+    assert [o.manner for o in published] == ["pucker"]
+    assert m.option_vars["audio2rig_manner"] == "pucker"
+
+
+def test_publish_window_without_manners_offers_a_field(
+    tmp_path: Path, daemon: FakeDaemon, monkeypatch: pytest.MonkeyPatch
+):
+    m = shot_maya(tmp_path)
+    m.option_vars["audio2rig_manner"] = "oh"
+    for answer in [(200, status_body([])), (503, b'{"error": "starting"}')]:
+        daemon.respond_get = lambda path, answer=answer: answer
+        m.ui.clear()
+        maya_ui.publish_window(m, DaemonClient(daemon.url))
+        assert not [w for w in m.widgets("optionMenuGrp") if "Manner" in w["label"]]
+        (field,) = [w for w in m.widgets("textFieldGrp") if w["label"] == "Manner (empty: none)"]
+        assert field["text"] == "oh"
+
+
+def test_daemon_client_refuses_a_malformed_status(daemon: FakeDaemon):
+    client = DaemonClient(daemon.url)
+    daemon.respond_get = lambda path: (200, status_body(["pucker", "oh"]))
+    assert client.manners("shirley") == ["pucker", "oh"] and client.manners("sam") == []
+    for body in [
+        b'{"models": 3}',
+        b"[]",
+        b'{"models": [{"character": "shirley", "manners": [1]}]}',
+    ]:
+        daemon.respond_get = lambda path, body=body: (200, body)
+        with pytest.raises(DaemonError, match="status"):
+            client.manners("shirley")

@@ -239,6 +239,22 @@ fn a_cast_by_manner_keys_each_drop_in_the_manner_it_names() {
         let line = format!("    {manner} 2 shot(s), 0.3 min of audio in v1");
         assert!(status.contains(&line), "{line:?} in\n{status}");
     }
+    // The JSON the Maya publish window reads its manner menu from (`GET /status` alike).
+    let json = run_ok(&[
+        "status",
+        "--json",
+        "--config",
+        show.config.to_str().unwrap(),
+    ]);
+    let json: serde_json::Value = serde_json::from_slice(&json.stdout).unwrap();
+    let sam = (json["models"].as_array().unwrap().iter())
+        .find(|m| m["character"] == "sam")
+        .expect("sam's models");
+    assert_eq!(
+        sam["manners"],
+        serde_json::json!(["small", "big"]),
+        "{sam:#}"
+    );
 
     // The same line: in sh010 (published small) with settings naming the big manner, in sh020
     // (published big) with none, and in sh050 (never published) naming only the character.

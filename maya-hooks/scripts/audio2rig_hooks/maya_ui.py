@@ -235,8 +235,22 @@ def publish_options(cmds: Any, layout: Layout, emotion: Mapping[str, float]) -> 
     )
 
 
-def publish_window(cmds: Any = None) -> None:
-    """The emotion label, then Publish: the shot's controllers, keys, samples and sound."""
+def known_manners(cmds: Any, client: DaemonClient | None = None) -> list[str]:
+    """The settings' character's manners as the daemon lists them (the default first); none
+    when it has none, or no daemon answers (publishing needs no daemon)."""
+    character = get_var(cmds, "character")
+    if not character:
+        return []
+    try:
+        return (client or DaemonClient(timeout=2.0)).manners(character)
+    except HookError as e:
+        print(f"{TITLE}: manners not listed: {e}")
+        return []
+
+
+def publish_window(cmds: Any = None, client: DaemonClient | None = None) -> None:
+    """The emotion label and the shot's manner, then Publish: the shot's controllers, keys,
+    samples and sound."""
     cmds = _cmds(cmds)
     if cmds.window(PUBLISH_WINDOW, exists=True):
         cmds.deleteUI(PUBLISH_WINDOW)
@@ -247,10 +261,30 @@ def publish_window(cmds: Any = None) -> None:
         e: cmds.floatSliderGrp(label=e, field=True, minValue=0.0, maxValue=1.0, value=0.0)
         for e in model_emotions(cmds)
     }
+    # How the shot was animated, for a cast by manner: a menu of the manners the daemon lists
+    # (the default first), else a field. The choice becomes the settings' manner, which the
+    # live preview keys in too.
+    manners = known_manners(cmds, client)
+    current = get_var(cmds, "manner")
+    if manners:
+        manner = cmds.optionMenuGrp(label="Manner of this shot")
+        for i, m in enumerate(manners):
+            label = f"{m} (default)" if i == 0 else m
+            cmds.menuItem(label=label, parent=manner + "|OptionMenu")
+        chosen = manners.index(current) if current in manners else 0
+        cmds.optionMenuGrp(manner, edit=True, select=chosen + 1)
+    else:
+        manner = cmds.textFieldGrp(label="Manner (empty: none)", text=current)
+
+    def chosen_manner() -> str:
+        if manners:
+            return manners[cmds.optionMenuGrp(manner, query=True, select=True) - 1]
+        return cmds.textFieldGrp(manner, query=True, text=True).strip()
 
     def run() -> None:
         layout = layout_for(cmds)
         emotion = {e: cmds.floatSliderGrp(s, query=True, value=True) for e, s in sliders.items()}
+        set_var(cmds, "manner", chosen_manner())
         opts = publish_options(cmds, layout, {e: w for e, w in emotion.items() if w > 0})
         result = publish(MayaScene(cmds), layout, opts)
         print(result.summary())

@@ -103,6 +103,21 @@ class DaemonClient:
             r.mtime = max(r.mtime, mtime)
         return sorted(by_name.values(), key=lambda r: -r.mtime)
 
+    def manners(self, character: str) -> list[str]:
+        """The manners of `character`'s cast by manner as the daemon's `GET /status` lists them,
+        the cast's default first; none for a character without manners."""
+        url = f"{self.base_url}/status"
+        raw = self._request(url, None)
+        try:
+            models = json.loads(raw.decode("utf-8"))["models"]
+            entry = next((m for m in models if m["character"] == character), {})
+            manners = entry.get("manners", [])
+        except (ValueError, KeyError, TypeError, AttributeError) as e:
+            raise DaemonError(f"{url}: not a status report ({e})") from None
+        if not isinstance(manners, list) or not all(isinstance(m, str) for m in manners):
+            raise DaemonError(f"{url}: manners of {character!r} are not a list of names")
+        return manners
+
     def _request(self, url: str, body: Mapping[str, Any] | None) -> bytes:
         request = urllib.request.Request(
             url,
