@@ -1,6 +1,7 @@
 """The hooks against the real daemon (`audio2rig daemon`, on a free loopback port): takes keyed
 in Blender and published by the hook make its first model; live preview in Blender asks its
-`POST /preview` and shows the keys, Cancel restores; a dropped WAV's result is found through
+`POST /preview` and shows the keys, Cancel restores; the scene's sound dropped by the hook is keyed
+for the sidecar's character from the sound's frame, and its result is found through
 `GET /results` and pulled."""
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from typing import Any
 import pytest
 
 from audio2rig_hooks import formats, pull
+from audio2rig_hooks.drop import DropOptions, drop_sound
 from audio2rig_hooks.errors import DaemonError
 from audio2rig_hooks.layout import Layout
 from audio2rig_hooks.preview import DaemonClient, PreviewSession, preview_settings
@@ -25,7 +27,11 @@ from audio2rig_hooks.pull import PullOptions
 from conftest import audio2rig_binary, run_audio2rig, write_wav
 
 bpy = pytest.importorskip("bpy", reason="Blender's bpy module (maya-hooks/requirements-dev.txt)")
-from audio2rig_hooks.blender_adapter import BlenderScene  # noqa: E402
+from audio2rig_hooks.blender_adapter import (  # noqa: E402
+    AUDIO_PROP,
+    AUDIO_START_PROP,
+    BlenderScene,
+)
 from test_blender import TOLERANCE, face_mesh, fcurve, publish_takes, rig  # noqa: E402
 
 CONFIG = """roots = ["show"]
@@ -154,10 +160,12 @@ def test_preview_and_pull_through_the_real_daemon(tmp_path: Path, capsys: Any):
         session.cancel()
         assert [tuple(k.co) for k in jaw.keyframe_points] == [(1.0, 0.25)]
 
-        # A drop: the daemon keys it; the hook finds the result through the API and pulls it.
-        drops = Path(layout.drop_dir("sq010", "sh020"))
-        drops.mkdir(parents=True, exist_ok=True)
-        write_wav(drops / "take2.wav", 2.0, tone=190)
+        # A drop by the hook (the scene's sound, from frame 7): the daemon keys it; the hook
+        # finds the result through the API and pulls it.
+        bpy.context.scene[AUDIO_PROP] = str(write_wav(tmp_path / "take2.wav", 2.0, tone=190))
+        bpy.context.scene[AUDIO_START_PROP] = 7
+        sent = drop_sound(BlenderScene(), layout, DropOptions("sq010", "sh020", "bob"))
+        assert sent.wav == os.path.join(layout.drop_dir("sq010", "sh020"), "take2.wav")
         results = wait_for(
             "take2's key file",
             120,
@@ -167,6 +175,8 @@ def test_preview_and_pull_through_the_real_daemon(tmp_path: Path, capsys: Any):
         assert results[0].name == "take2"
         remote = Layout(str(tmp_path / "not_mounted_here"))
         kf = pull.latest_result(remote, "sq010", "sh020", daemon.client)
+        # Keyed for the sidecar's character, on the shot's frames from the sound's.
+        assert (kf.character, kf.start_frame, kf.settings["start_frame"]) == ("bob", 7, 7)
         report = pull.pull(scene, kf, PullOptions(namespace="bob"))
         assert report.plan.mapping.complete and os.path.isfile(results[0].keys_path)
     finally:

@@ -29,8 +29,9 @@ def test_install_adds_menu_and_shelf_button():
     menu = m.ui[maya_ui.MENU]
     assert menu["parent"] == "MayaWindow" and menu["label"] == "audio2rig"
     labels = [w.get("label") for w in m.widgets("menuItem")]
-    assert labels[:4] == [
+    assert labels[:5] == [
         "Publish Shot Animation...",
+        "Key the Shot's Sound",
         "Pull Latest Result",
         "Pull Key File...",
         "Live Preview...",

@@ -624,6 +624,10 @@ def keys_problems(kf: KeyFile) -> str | None:
 
 def settings_problems(s: Mapping[str, Any]) -> str | None:
     """The checks of the settings fields the hooks write (the daemon checks the rest again)."""
+    for key in ("character", "manner"):
+        name = s.get(key)
+        if name is not None and (not isinstance(name, str) or not name.strip()):
+            return f"{key} must be a non-empty name, got {name!r}"
     emotion = s.get("emotion")
     if isinstance(emotion, dict):
         p = weights_problem(emotion, "emotion")

@@ -12,6 +12,7 @@ import time
 from typing import Any, Callable, Mapping, Sequence
 
 from . import formats
+from .drop import DropOptions, drop_sound
 from .errors import HookError, MappingError
 from .layout import Layout, find_results
 from .maya_adapter import MayaScene
@@ -82,6 +83,11 @@ def install_menu(cmds: Any) -> str:
     menu = cmds.menu(MENU, label="audio2rig", parent="MayaWindow", tearOff=True)
     items: Sequence[tuple[str, str, Callable[[], object]]] = (
         ("Publish Shot Animation...", "Export the character's curves and audio", publish_window),
+        (
+            "Key the Shot's Sound",
+            "Send the timeline's sound to the daemon, in the settings' character and manner",
+            drop_shot_sound,
+        ),
         ("Pull Latest Result", "Key the newest result of this shot onto the rig", pull_latest),
         ("Pull Key File...", "Key an .keys.json file onto the rig", pull_file),
         ("Live Preview...", "Emotion sliders that re-key the rig as you drag", preview_window),
@@ -293,6 +299,21 @@ def publish_window(cmds: Any = None, client: DaemonClient | None = None) -> None
 
     cmds.button(label="Publish", command=_guarded(cmds, run))
     cmds.showWindow(PUBLISH_WINDOW)
+
+
+def drop_shot_sound(cmds: Any = None) -> None:
+    """Sends the timeline's sound to the shot's drop folder, keyed for the settings' character
+    in the settings' manner from the sound's frame; Pull Latest Result brings the keys in."""
+    cmds = _cmds(cmds)
+    layout = layout_for(cmds)
+    seq, shot = shot_of_scene(cmds, layout)
+    character = get_var(cmds, "character")
+    if not character:
+        raise HookError("no character: set it in audio2rig > Settings")
+    opts = DropOptions(seq, shot, character, manner=get_var(cmds, "manner") or None)
+    result = drop_sound(MayaScene(cmds), layout, opts)
+    print(result.summary())
+    cmds.inViewMessage(assistMessage=result.summary(), position="topCenter", fade=True)
 
 
 # --- pull ----------------------------------------------------------------------------------------
