@@ -1,5 +1,5 @@
-//! Audio front-end throughput on one long take, single-threaded: WAV decode, resampling, log-mel
-//! and the per-frame windows, in audio seconds per second of compute ("x real time").
+//! Audio front-end throughput on one long take: WAV decode, resampling, log-mel (on threads, and
+//! on one for the ratio) and the per-frame windows, in audio seconds per second of compute ("x real time").
 //!
 //! `cargo bench -p audio2rig-core --bench features`. Needs ../shared/data (skipped without it).
 
@@ -53,7 +53,7 @@ fn run(path: &Path, take: &str) -> Result<(), Box<dyn std::error::Error>> {
     let audio = decode_wav_bytes(&bytes, path)?;
     let secs = audio.duration_seconds();
     println!(
-        "take {take}: {secs:.1} s, {} Hz, {} ch; single thread, median of {RUNS} runs",
+        "take {take}: {secs:.1} s, {} Hz, {} ch; median of {RUNS} runs (the log-mel on every core unless said)",
         audio.source_rate, audio.source_channels
     );
 
@@ -87,6 +87,7 @@ fn run(path: &Path, take: &str) -> Result<(), Box<dyn std::error::Error>> {
     let t_decode48 = time(|| decode_wav_bytes(&wav48, name48));
     let t_resample = time(|| resample(&up, 48_000, 16_000));
     let t_mel = time(|| mel.compute(&audio.samples));
+    let t_mel1 = time(|| mel.compute_on(&audio.samples, 1));
     let t_win = time(|| frame_windows(&features, fps, n_frames, 0.0, 26));
 
     report("decode 16 kHz mono 16-bit", secs, t_decode16);
@@ -97,6 +98,7 @@ fn run(path: &Path, take: &str) -> Result<(), Box<dyn std::error::Error>> {
         t_resample,
     );
     report("log-mel (80 bands, 25 ms / 10 ms)", secs, t_mel);
+    report("  the same on one thread", secs, t_mel1);
     report(
         &format!("frame windows ({n_frames} frames x 53 x 80)"),
         secs,

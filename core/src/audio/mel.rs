@@ -97,6 +97,10 @@ struct Filter {
 
 /// Computes log-mel spectrograms. Holds the window, the sparse filterbank, the FFT plan and the
 /// work buffers, so one extractor per thread does no per-frame allocation.
+/// Below this many frames per thread (about 40 s at 100 frames a second) `compute` stays on
+/// one thread: a thread's start costs more than it saves.
+const PARALLEL_FRAMES: usize = 4096;
+
 pub struct MelExtractor {
     config: MelConfig,
     window: Vec<f32>,
@@ -156,21 +160,68 @@ impl MelExtractor {
         }
     }
 
-    /// The log-mel spectrogram of `samples` (at `config().sample_rate`).
+    /// The log-mel spectrogram of `samples` (at `config().sample_rate`). A long signal is cut
+    /// into one run of frames per core: each frame depends on its samples alone, so the result
+    /// is the same to the bit (a 30-minute take's features took a tenth of inference serially).
     pub fn compute(&mut self, samples: &[f32]) -> LogMel {
+        let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+        self.compute_on(samples, threads.min(8))
+    }
+
+    /// [`Self::compute`] on at most `threads` threads.
+    pub fn compute_on(&mut self, samples: &[f32], threads: usize) -> LogMel {
         let frames = self.frame_count(samples.len());
         let bands = self.config.n_mels;
-        let mut data = Vec::with_capacity(frames * bands);
-        for t in 0..frames {
-            self.power_spectrum(samples, t);
-            self.mel_frame(&mut data);
-        }
+        let per = frames.div_ceil(threads.max(1)).max(PARALLEL_FRAMES);
+        let data = if frames <= per {
+            self.frames(samples, 0..frames)
+        } else {
+            let this = &*self;
+            std::thread::scope(|scope| {
+                let runs: Vec<_> = (0..frames)
+                    .step_by(per)
+                    .map(|t0| {
+                        scope.spawn(move || this.worker().frames(samples, t0..frames.min(t0 + per)))
+                    })
+                    .collect();
+                let mut data = Vec::with_capacity(frames * bands);
+                for run in runs {
+                    data.extend(run.join().unwrap_or_else(|e| std::panic::resume_unwind(e)));
+                }
+                data
+            })
+        };
         LogMel {
             frames,
             bands,
             data,
             frames_per_second: self.config.frames_per_second(),
             floor: self.config.log_floor(),
+        }
+    }
+
+    /// The log-mel of frames `range`, bands of each frame in a row.
+    fn frames(&mut self, samples: &[f32], range: std::ops::Range<usize>) -> Vec<f32> {
+        let mut data = Vec::with_capacity(range.len() * self.config.n_mels);
+        for t in range {
+            self.power_spectrum(samples, t);
+            self.mel_frame(&mut data);
+        }
+        data
+    }
+
+    /// An extractor of the same plan and filters with buffers of its own, for another thread.
+    fn worker(&self) -> MelExtractor {
+        MelExtractor {
+            config: self.config.clone(),
+            window: self.window.clone(),
+            filters: self.filters.clone(),
+            frame: self.fft.make_input_vec(),
+            spectrum: self.fft.make_output_vec(),
+            scratch: self.fft.make_scratch_vec(),
+            power: vec![0.0; self.power.len()],
+            fft: self.fft.clone(),
+            window_offset: self.window_offset,
         }
     }
 
@@ -311,6 +362,25 @@ fn slaney_filterbank(c: &MelConfig) -> Vec<Filter> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_long_signal_on_threads_is_the_one_thread_result_to_the_bit() {
+        let config = MelConfig::default();
+        let mut mel = MelExtractor::new(&config).unwrap();
+        // Three runs' worth of frames and a ragged end; a chirp so that no two frames match.
+        let n = 3 * PARALLEL_FRAMES * config.hop_length + 1234;
+        let samples: Vec<f32> = (0..n)
+            .map(|i| {
+                let t = i as f64 / config.sample_rate as f64;
+                (0.3 * (t * (200.0 + 40.0 * t)).sin()) as f32
+            })
+            .collect();
+        let frames = mel.frame_count(n);
+        let serial = mel.frames(&samples, 0..frames);
+        let threaded = mel.compute_on(&samples, 3);
+        assert_eq!(threaded.frames, frames);
+        assert!(threaded.data == serial, "the threaded log-mel differs");
+    }
 
     #[test]
     fn mel_scale_round_trips_and_is_slaney() {
