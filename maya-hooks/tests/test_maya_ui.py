@@ -287,6 +287,19 @@ def test_preview_asks_in_the_settings_manner(
     ctl.set_key_density(0.5)
     last = daemon.requests[-1]["settings"]
     assert (last["manner"], last["key_density"]) == ("oh", 0.5)
+    assert not [w for w in m.widgets("text") if w["label"].startswith("Note:")]
+
+
+def test_preview_window_shows_the_key_files_notes(
+    tmp_path: Path, daemon: FakeDaemon, monkeypatch: pytest.MonkeyPatch
+):
+    note = 'keyed in the cast\'s default manner "pucker", as nothing named a manner'
+    daemon.respond = lambda req: (200, formats.keys_to_bytes(key_file(notes=[note])))
+    m = shot_maya(tmp_path)
+    install_api(monkeypatch, m)
+    maya_ui.preview_window(m, DaemonClient(daemon.url))
+    (shown,) = [w for w in m.widgets("text") if w["label"].startswith("Note:")]
+    assert shown["label"] == f"Note: {note}" and shown["wordWrap"] is True
 
 
 def status_body(manners: list[str]) -> bytes:

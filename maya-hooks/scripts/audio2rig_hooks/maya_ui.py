@@ -583,6 +583,9 @@ def preview_window(cmds: Any = None, client: DaemonClient | None = None) -> Prev
         PREVIEW_WINDOW, title=f"{TITLE}: live preview of {os.path.basename(sound.path)}"
     )
     cmds.columnLayout(adjustableColumn=True, rowSpacing=4)
+    # What the daemon says of these keys (a manner left to the cast's default, say).
+    for note in answer.notes if answer is not None else []:
+        cmds.text(label=f"Note: {note}", align="left", wordWrap=True)
     cmds.text(label="Emotion", align="left", font="boldLabelFont")
     for e in ctl.emotion:
         cmds.floatSliderGrp(
