@@ -513,23 +513,8 @@ fn render_models(out: &mut String, r: &StatusReport) {
                 let _ = writeln!(out, "    {member:<14} shots: {}", shots_of(member));
             }
         }
-        // A cast by manner: each manner's shots in the newest model (the database does not
-        // know a shot's manner).
-        for (i, manner) in m.manners.iter().enumerate() {
-            let name = if i == 0 {
-                format!("{manner} (default)")
-            } else {
-                manner.clone()
-            };
-            let data = match (m.member_data.get(manner), m.latest_version) {
-                (Some(d), Some(v)) => format!(
-                    "{} shot(s), {:.1} min of audio in v{v}",
-                    d.shots, d.audio_minutes
-                ),
-                (None, Some(v)) => format!("no shots in v{v}"),
-                (_, None) => "no model yet".into(),
-            };
-            let _ = writeln!(out, "    {name:<14} {data}");
+        for line in manner_lines(m) {
+            let _ = writeln!(out, "{line}");
         }
         if let Some(e) = &m.training_error {
             let _ = writeln!(out, "  {:<16} training failed: {e}", "");
@@ -537,5 +522,70 @@ fn render_models(out: &mut String, r: &StatusReport) {
         for w in &m.data_warnings {
             let _ = writeln!(out, "  {:<16} warning: {w}", "");
         }
+    }
+}
+
+/// A cast by manner's lines: each manner's shots in the newest model, the default first (the
+/// database does not know a shot's manner).
+fn manner_lines(m: &CharacterModels) -> Vec<String> {
+    let line = |(i, manner): (usize, &String)| {
+        let name = if i == 0 {
+            format!("{manner} (default)")
+        } else {
+            manner.clone()
+        };
+        let data = match (m.member_data.get(manner), m.latest_version) {
+            (Some(d), Some(v)) => format!(
+                "{} shot(s), {:.1} min of audio in v{v}",
+                d.shots, d.audio_minutes
+            ),
+            // Models trained before the manifest recorded its members say nothing.
+            (None, Some(v)) if m.member_data.is_empty() => format!("not recorded in v{v}"),
+            (None, Some(v)) => format!("no shots in v{v}"),
+            (_, None) => "no model yet".into(),
+        };
+        format!("    {name:<14} {data}")
+    };
+    m.manners.iter().enumerate().map(line).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_cast_by_manner_lists_each_manner_and_says_what_its_model_does_not_record() {
+        let mut m = CharacterModels {
+            manners: vec!["pucker".into(), "oh".into()],
+            ..CharacterModels::none("shirley")
+        };
+        assert_eq!(
+            manner_lines(&m),
+            [
+                "    pucker (default) no model yet",
+                "    oh             no model yet"
+            ]
+        );
+        m.latest_version = Some(3);
+        assert_eq!(
+            manner_lines(&m),
+            [
+                "    pucker (default) not recorded in v3",
+                "    oh             not recorded in v3"
+            ]
+        );
+        let data = MemberData {
+            shots: 3,
+            audio_minutes: 5.56,
+        };
+        m.member_data.insert("pucker".into(), data);
+        assert_eq!(
+            manner_lines(&m),
+            [
+                "    pucker (default) 3 shot(s), 5.6 min of audio in v3",
+                "    oh             no shots in v3"
+            ]
+        );
+        assert!(manner_lines(&CharacterModels::none("sam")).is_empty());
     }
 }
