@@ -1,5 +1,6 @@
-//! Audio front-end throughput on one long take: WAV decode, resampling, log-mel (on threads, and
-//! on one for the ratio) and the per-frame windows, in audio seconds per second of compute ("x real time").
+//! Audio front-end throughput on one long take: WAV decode, resampling, log-mel (on threads,
+//! and on one for the ratio) and the per-frame windows, in audio seconds per second of compute
+//! ("x real time").
 //!
 //! `cargo bench -p audio2rig-core --bench features`. Needs ../shared/data (skipped without it).
 

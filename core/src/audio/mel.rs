@@ -95,12 +95,12 @@ struct Filter {
     weights: Vec<f32>,
 }
 
-/// Computes log-mel spectrograms. Holds the window, the sparse filterbank, the FFT plan and the
-/// work buffers, so one extractor per thread does no per-frame allocation.
 /// Below this many frames per thread (about 40 s at 100 frames a second) `compute` stays on
 /// one thread: a thread's start costs more than it saves.
 const PARALLEL_FRAMES: usize = 4096;
 
+/// Computes log-mel spectrograms. Holds the window, the sparse filterbank, the FFT plan and the
+/// work buffers, so one extractor per thread does no per-frame allocation.
 pub struct MelExtractor {
     config: MelConfig,
     window: Vec<f32>,

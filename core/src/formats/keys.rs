@@ -45,7 +45,7 @@ pub struct KeyFile {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub result_version: Option<u32>,
     /// What the animator should know about these keys before using them (optional): a manner
-    /// the drop left to the cast's default, say. The Maya and Blender pulls print them.
+    /// the drop left to the cast's default, say. The hooks' pull summary shows them.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub notes: Vec<String>,
 }

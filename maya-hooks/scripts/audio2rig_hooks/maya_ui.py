@@ -222,11 +222,17 @@ def settings_window(cmds: Any = None) -> None:
 # --- publish -------------------------------------------------------------------------------------
 
 
-def publish_options(cmds: Any, layout: Layout, emotion: Mapping[str, float]) -> PublishOptions:
-    seq, shot = shot_of_scene(cmds, layout)
+def settings_character(cmds: Any) -> str:
+    """The Settings' character, which publishing and dropping need."""
     character = get_var(cmds, "character")
     if not character:
         raise HookError("no character: set it in audio2rig > Settings")
+    return character
+
+
+def publish_options(cmds: Any, layout: Layout, emotion: Mapping[str, float]) -> PublishOptions:
+    seq, shot = shot_of_scene(cmds, layout)
+    character = settings_character(cmds)
     patterns = [p for p in get_var(cmds, "patterns").replace(",", " ").split() if p]
     namespace = get_var(cmds, "namespace") or None
     return PublishOptions(
@@ -307,10 +313,7 @@ def drop_shot_sound(cmds: Any = None) -> None:
     cmds = _cmds(cmds)
     layout = layout_for(cmds)
     seq, shot = shot_of_scene(cmds, layout)
-    character = get_var(cmds, "character")
-    if not character:
-        raise HookError("no character: set it in audio2rig > Settings")
-    opts = DropOptions(seq, shot, character, manner=get_var(cmds, "manner") or None)
+    opts = DropOptions(seq, shot, settings_character(cmds), manner=get_var(cmds, "manner") or None)
     result = drop_sound(MayaScene(cmds), layout, opts)
     print(result.summary())
     cmds.inViewMessage(assistMessage=result.summary(), position="topCenter", fade=True)
