@@ -16,6 +16,7 @@ pub mod eval;
 pub mod formats;
 pub mod infer;
 pub mod limits;
+pub mod manner_check;
 pub mod metrics;
 pub mod nets;
 pub mod plot;

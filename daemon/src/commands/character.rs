@@ -12,6 +12,7 @@ use audio2rig_core::curve;
 use audio2rig_core::dataset::STILL_RANGE;
 use audio2rig_core::formats::anim;
 use audio2rig_core::formats::units::CurveType;
+use audio2rig_core::manner_check::{self, MannerDoubt, Motion};
 use audio2rig_core::nets::TrainConfig;
 use audio2rig_core::{Error, Result};
 use serde::Serialize;
@@ -59,6 +60,9 @@ pub struct CheckReport {
     pub labels: BTreeMap<String, usize>,
     /// Labels the config does not name: training ignores them.
     pub unknown_labels: Vec<String>,
+    /// A cast by manner's publishes whose curves move like another manner's
+    /// ([`audio2rig_core::manner_check`]).
+    pub manner_doubts: Vec<MannerDoubt>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -158,6 +162,7 @@ pub fn check(publishes: &[PathBuf], config: Option<&Path>) -> Result<CheckReport
         ignored,
         labels: g.labels,
         unknown_labels,
+        manner_doubts: manner_check::doubts(&character, &g.motions),
     })
 }
 
@@ -188,6 +193,8 @@ struct Gathered {
     /// Emotion label -> publishes with it.
     labels: BTreeMap<String, usize>,
     frames: usize,
+    /// Each publish's motion, with its manner.
+    motions: Vec<Motion>,
 }
 
 fn gather(found: &[takes::Found]) -> Result<Gathered> {
@@ -196,6 +203,7 @@ fn gather(found: &[takes::Found]) -> Result<Gathered> {
         values: Vec::new(),
         labels: BTreeMap::new(),
         frames: 0,
+        motions: Vec::new(),
     };
     for f in found {
         let a = anim::read(&f.dir.join(&f.publish.anim))?;
@@ -204,15 +212,26 @@ fn gather(found: &[takes::Found]) -> Result<Gathered> {
         for label in f.publish.emotion.keys() {
             *g.labels.entry(label.clone()).or_default() += 1;
         }
+        let mut own = Vec::with_capacity(a.channels.len());
         for c in &a.channels {
             let v = if c.samples.is_empty() {
                 curve::sample(&c.keys, a.start_frame as f64, a.frame_count())
             } else {
                 c.samples.clone()
             };
-            match g.values.iter_mut().find(|(n, _, _)| *n == c.name) {
+            own.push((c.name.as_str(), v));
+        }
+        let channels = own.iter().map(|(n, v)| (*n, v.as_slice()));
+        let motion = Motion::new(
+            takes::take_name(&f.publish),
+            f.publish.manner.as_deref(),
+            channels,
+        );
+        g.motions.push(motion);
+        for (name, v) in own {
+            match g.values.iter_mut().find(|(n, _, _)| n == name) {
                 Some(entry) => entry.1.extend(v),
-                None => g.values.push((c.name.clone(), v, a.curve_type(&c.name))),
+                None => g.values.push((name.to_string(), v, a.curve_type(name))),
             }
         }
     }
@@ -344,6 +363,9 @@ pub fn table(r: &CheckReport) -> String {
             "  not in the config's emotions (training ignores them): {}",
             r.unknown_labels.join(", ")
         );
+    }
+    for d in &r.manner_doubts {
+        let _ = writeln!(out, "manner doubt: {d}");
     }
     out
 }
@@ -489,6 +511,68 @@ mod tests {
         let facegood = Character::from_toml(examples[2], Path::new("fg.toml")).unwrap();
         let defaults = Character::new("shirley", 30.0);
         assert_eq!(facegood, defaults);
+    }
+
+    /// FACEGOOD's takes in their manners (docs/character.md, "Manners"), then one published in
+    /// the wrong one: only that one is doubted, by the pucker it never moves.
+    #[test]
+    fn a_facegood_take_published_in_the_wrong_manner_is_doubted() {
+        use crate::commands::import::{FacegoodOptions, IfExists, import_facegood, shared_data};
+        let Some(data) = shared_data("facegood") else {
+            return;
+        };
+        let doc = std::fs::read_to_string(
+            PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../docs/character.md"),
+        )
+        .unwrap();
+        let manners = (doc.split("```toml\n").skip(1))
+            .map(|b| b.split("```").next().unwrap())
+            .find(|b| b.contains("by = \"manner\""));
+        let dir = tempfile::tempdir().unwrap();
+        let config = dir.path().join("shirley.toml");
+        std::fs::write(&config, manners.unwrap()).unwrap();
+        let publish = |root: &Path, labels: &[(&str, &str)]| {
+            for (take, manner) in labels {
+                let opts = FacegoodOptions {
+                    takes: vec![take.to_string()],
+                    manner: Some(manner.to_string()),
+                    if_exists: IfExists::NewVersion,
+                    ..Default::default()
+                };
+                import_facegood(&data, root, "shirley", &opts).unwrap();
+            }
+            root.join("facegood")
+        };
+        let mut labels = [
+            ("1114_2_01", "pucker"),
+            ("1114_2_02", "pucker"),
+            ("1114_2_03", "oh"),
+            ("1114_2_04", "pucker"),
+            ("1114_3_15", "oh"),
+        ];
+        let right = publish(&dir.path().join("right"), &labels);
+        let r = check(&[right], Some(&config)).unwrap();
+        assert_eq!(r.publishes, 5);
+        assert_eq!(r.manner_doubts, [], "every label is right");
+
+        labels[4].1 = "pucker";
+        let wrong = publish(&dir.path().join("wrong"), &labels);
+        let r = check(&[wrong], Some(&config)).unwrap();
+        assert_eq!(r.manner_doubts.len(), 1, "{:?}", r.manner_doubts);
+        let d = &r.manner_doubts[0];
+        assert_eq!(
+            (d.take.as_str(), d.manner.as_str(), d.like.as_str()),
+            ("facegood/1114_3_15/shirley/v001", "pucker", "oh")
+        );
+        let pucker = (d.channels.iter())
+            .find(|c| c.name.starts_with("FgBlendShape.mouth_pucker_"))
+            .unwrap_or_else(|| panic!("{d}"));
+        assert!(pucker.std < 0.001 && pucker.manner_std > 0.1, "{d}");
+        let text = table(&r);
+        assert!(
+            text.contains("manner doubt: facegood/1114_3_15/shirley/v001 is published in manner \"pucker\" but moves like the \"oh\" takes"),
+            "{text}"
+        );
     }
 
     #[test]

@@ -487,23 +487,26 @@ fn all_unitless(mut anim: Anim) -> Anim {
     anim
 }
 
+/// `../shared/data/<sub>` beside the checkout, where it is (tests on the real data skip without
+/// it, saying so).
+#[cfg(test)]
+pub(crate) fn shared_data(sub: &str) -> Option<PathBuf> {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../shared/data")
+        .join(sub);
+    if dir.is_dir() {
+        Some(dir)
+    } else {
+        eprintln!("skipped: no data at {}", dir.display());
+        None
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::show::layout::{ANIM_FILE, AUDIO_FILE, PUBLISH_FILE};
     use audio2rig_core::formats::anim;
-
-    fn shared_data(sub: &str) -> Option<PathBuf> {
-        let dir = Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("../../shared/data")
-            .join(sub);
-        if dir.is_dir() {
-            Some(dir)
-        } else {
-            eprintln!("skipped: no data at {}", dir.display());
-            None
-        }
-    }
 
     fn modified(path: &Path) -> std::time::SystemTime {
         std::fs::metadata(path).unwrap().modified().unwrap()

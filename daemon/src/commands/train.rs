@@ -8,6 +8,7 @@ use audio2rig_core::character::Character;
 use audio2rig_core::coverage::{Coverage, coverage};
 use audio2rig_core::dataset::Take;
 use audio2rig_core::formats::sha256_file;
+use audio2rig_core::manner_check;
 use audio2rig_core::nets::bundle::{Bundle, FitReport, KeySource};
 use audio2rig_core::nets::{self, Net, Progress, TrainConfig, TrainInput};
 use audio2rig_core::{Error, Result};
@@ -253,6 +254,11 @@ pub fn train(opts: &TrainOptions) -> Result<Bundle> {
         .flat_map(Coverage::warnings)
     {
         tracing::warn!("{warning}");
+    }
+    // A publish whose curves say another manner than its label trains anyway (the label may be
+    // right), but says which channels disagree.
+    for doubt in manner_check::doubts_of_takes(&character, &takes) {
+        tracing::warn!("manner: {doubt}");
     }
     let bundle = nets::train(
         &TrainInput {

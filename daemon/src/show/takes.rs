@@ -81,12 +81,8 @@ pub fn load(found: &Found) -> Result<Take> {
         }
         None => None,
     };
-    let name = format!(
-        "{}/{}/{}/v{:03}",
-        p.seq, p.shot, p.character, p.publish_version
-    );
     let mut take = Take::new(
-        name,
+        take_name(p),
         &anim,
         audio.as_ref(),
         p.audio_start_frame,
@@ -95,6 +91,14 @@ pub fn load(found: &Found) -> Result<Take> {
     take.character = p.character.clone();
     take.manner = p.manner.clone();
     Ok(take)
+}
+
+/// The name a publish's take goes by in logs and reports: `seq/shot/character/vNNN`.
+pub fn take_name(p: &publish::Publish) -> String {
+    format!(
+        "{}/{}/{}/v{:03}",
+        p.seq, p.shot, p.character, p.publish_version
+    )
 }
 
 /// Finds and loads every publish under each path, in a stable order.

@@ -8,6 +8,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use audio2rig_core::coverage::{Coverage, coverage};
+use audio2rig_core::manner_check::{self, MannerDoubt};
 use audio2rig_jobs::{
     GateOutcome, JobContext, JobError, JobKind, ModelBundle, NewModel, Shot, ShotRef, ShotStatus,
     Task, TrainingManifest, ValidationMetrics,
@@ -51,8 +52,9 @@ pub struct TrainedOn {
     /// [`engine::ENGINE`].
     pub engine: String,
     pub training_seconds: f64,
-    /// What the data was too little for ([`audio2rig_core::coverage`]): `status` shows the
-    /// newest model's.
+    /// What the data was too little for ([`audio2rig_core::coverage`]), and the takes whose
+    /// curves doubt their manner ([`audio2rig_core::manner_check`]): `status` shows the newest
+    /// model's.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub data_warnings: Vec<String>,
     /// A cast's data member by member (`status` shows a cast by manner's from the newest
@@ -69,9 +71,11 @@ pub struct MemberData {
     pub audio_minutes: f64,
 }
 
-/// What a training's data amounts to: the too-little-data warnings, and a cast's members' data.
+/// What a training's data amounts to: the too-little-data warnings, the manner doubts, and a
+/// cast's members' data.
 pub struct DataSummary {
     pub warnings: Vec<String>,
+    pub doubts: Vec<MannerDoubt>,
     pub members: BTreeMap<String, MemberData>,
 }
 
@@ -94,6 +98,7 @@ impl DataSummary {
             .collect();
         DataSummary {
             warnings: coverage.iter().flat_map(Coverage::warnings).collect(),
+            doubts: manner_check::doubts_of_takes(character, takes),
             members,
         }
     }
@@ -356,6 +361,10 @@ async fn run_training(
             for w in &data.warnings {
                 warn!(target: LOG, character = %character.name, "too little data: {w}");
             }
+            // The label may be right: it trains as labelled, but the log and status say so.
+            for d in &data.doubts {
+                warn!(target: LOG, character = %character.name, "manner: {d}");
+            }
             let trained = engine::train(&TrainRequest {
                 character: &character,
                 takes: &takes,
@@ -398,7 +407,9 @@ async fn save(
         },
         engine: engine::ENGINE.into(),
         training_seconds: started.elapsed().as_secs_f64(),
-        data_warnings: data.warnings,
+        data_warnings: (data.warnings.into_iter())
+            .chain(data.doubts.iter().map(|d| format!("manner: {d}")))
+            .collect(),
         members: data.members,
     }
     .to_other()
