@@ -239,6 +239,9 @@ fn a_cast_by_manner_keys_each_drop_in_the_manner_it_names() {
         let line = format!("    {manner} 2 shot(s), 0.3 min of audio in v1");
         assert!(status.contains(&line), "{line:?} in\n{status}");
     }
+    // The manners differ in how far the jaw opens, not in which controllers move: no publish's
+    // label is doubted (docs/character.md, "Manners").
+    assert!(!status.contains("manner: "), "{status}");
     // The JSON the Maya publish window reads its manner menu from (`GET /status` alike).
     let json = run_ok(&[
         "status",

@@ -104,6 +104,15 @@ impl DataSummary {
     }
 }
 
+impl DataSummary {
+    /// What the manifest's `data_warnings` keeps for `status`: the warnings, then the doubts.
+    fn manifest_warnings(&self) -> Vec<String> {
+        (self.warnings.iter().cloned())
+            .chain(self.doubts.iter().map(|d| format!("manner: {d}")))
+            .collect()
+    }
+}
+
 impl TrainedOn {
     /// As the manifest's `other` map.
     pub fn to_other(&self) -> Result<BTreeMap<String, serde_json::Value>, serde_json::Error> {
@@ -407,9 +416,7 @@ async fn save(
         },
         engine: engine::ENGINE.into(),
         training_seconds: started.elapsed().as_secs_f64(),
-        data_warnings: (data.warnings.into_iter())
-            .chain(data.doubts.iter().map(|d| format!("manner: {d}")))
-            .collect(),
+        data_warnings: data.manifest_warnings(),
         members: data.members,
     }
     .to_other()
@@ -461,4 +468,64 @@ async fn promote(
             serde_json::json!({"version": version, "promoted": false, "reason": reason, "skill": skill})
         }
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use audio2rig_core::character::{Cast, CastBy, Character};
+    use audio2rig_core::nets::testing::styled_take;
+    use audio2rig_core::synthetic::Style;
+
+    /// A SYNTHETIC cast by manner whose `still` takes hold the mouth's width: a `wide` take
+    /// published as `still` is in the manifest's warnings for `status`, beside the too little
+    /// data.
+    #[test]
+    fn a_doubted_manner_is_in_the_manifests_warnings() {
+        let mut c = Character::new("sam", 24.0);
+        c.cast = Some(Cast {
+            members: vec!["wide".into(), "still".into()],
+            by: CastBy::Manner,
+            default: Some("wide".into()),
+            condition: true,
+        });
+        let take = |seed: u64, style: &str, label: &str| {
+            let mut t =
+                styled_take(seed, 6.0, (24.0, 1001), 0.0, ("sam", &Style::default())).unwrap();
+            if style == "still" {
+                let wide = t.channels.iter().position(|n| n == "mouth_ctrl.wide");
+                let v = &mut t.values[wide.unwrap()];
+                let first = v[0];
+                v.fill(first);
+            }
+            t.manner = Some(label.into());
+            t
+        };
+        let mut takes = vec![
+            take(1, "wide", "wide"),
+            take(2, "wide", "wide"),
+            take(3, "still", "still"),
+            take(4, "still", "still"),
+        ];
+        let right = DataSummary::of(&c, &takes);
+        assert!(right.doubts.is_empty(), "{:?}", right.doubts);
+        takes.push(take(5, "wide", "still"));
+        let data = DataSummary::of(&c, &takes);
+        assert_eq!(data.doubts.len(), 1, "{:?}", data.doubts);
+        assert_eq!(data.doubts[0].take, takes[4].name);
+        let warnings = data.manifest_warnings();
+        assert!(
+            !data.warnings.is_empty(),
+            "one minute of audio is too little"
+        );
+        assert_eq!(warnings[..data.warnings.len()], data.warnings[..]);
+        let last = warnings.last().unwrap();
+        assert!(
+            last.starts_with(&format!(
+                "manner: {} is published in manner \"still\"",
+                takes[4].name
+            )) && last.contains("mouth_ctrl.wide"),
+            "{last}"
+        );
+    }
 }
