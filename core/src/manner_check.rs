@@ -90,7 +90,8 @@ pub struct ChannelContrast {
     pub name: String,
     pub std: f64,
     pub manner_std: f64,
-    pub like_std: f64,
+    /// None where no take of that manner has the channel.
+    pub like_std: Option<f64>,
 }
 
 impl fmt::Display for MannerDoubt {
@@ -110,16 +111,16 @@ impl fmt::Display for MannerDoubt {
             self.take, self.like, self.like_distance, self.distance, self.manner
         )?;
         for (i, c) in self.channels.iter().enumerate() {
+            let like = c.like_std.map_or("-".to_string(), |s| format!("{s:.3}"));
             write!(
                 f,
-                "{} {} std {:.3} ({:?} {:.3}, {:?} {:.3})",
+                "{} {} std {:.3} ({:?} {:.3}, {:?} {like})",
                 if i == 0 { ":" } else { ";" },
                 c.name,
                 c.std,
                 self.manner,
                 c.manner_std,
                 self.like,
-                c.like_std
             )?;
         }
         write!(f, "; check its publish's manner")
@@ -153,15 +154,20 @@ pub fn doubts(character: &Character, takes: &[Motion]) -> Vec<MannerDoubt> {
         .iter()
         .map(|t| character.member_of("", t.manner.as_deref()))
         .collect();
+    // Each manner's motions summed over its takes, once: a take's own manner leaves it out.
+    let sums: Vec<(&str, Sums)> = (cast.members.iter())
+        .map(|m| {
+            let own = takes.iter().zip(&members).filter(|(_, x)| *x == m);
+            (m.as_str(), Sums::of(own.map(|(t, _)| t), &scale))
+        })
+        .collect();
     let mut out = Vec::new();
     for (i, take) in takes.iter().enumerate() {
         // Per manner with other takes: its profile and the take's distance from it.
-        let profiles: Vec<(&str, Profile)> = (cast.members.iter())
-            .filter_map(|m| {
-                let others = (takes.iter().zip(&members).enumerate())
-                    .filter(|&(j, (_, &member))| j != i && member == m)
-                    .map(|(_, (t, _))| t);
-                Profile::of(others, &scale).map(|p| (m.as_str(), p))
+        let profiles: Vec<(&str, Profile)> = (sums.iter())
+            .filter_map(|(m, sums)| {
+                let leave_out = (*m == members[i]).then_some(take);
+                sums.profile(leave_out, &scale).map(|p| (*m, p))
             })
             .collect();
         let own = members[i];
@@ -197,14 +203,11 @@ pub fn doubts_of_takes(character: &Character, takes: &[Take]) -> Vec<MannerDoubt
     doubts(character, &takes.iter().map(Motion::of).collect::<Vec<_>>())
 }
 
-/// A manner's mean motion per channel, in units of the channel's scale.
-struct Profile(BTreeMap<String, f64>);
+/// A manner's motions per channel, in units of the channel's scale: their sum and count.
+struct Sums(BTreeMap<String, (f64, usize)>);
 
-impl Profile {
-    fn of<'a>(
-        takes: impl Iterator<Item = &'a Motion>,
-        scale: &BTreeMap<&str, f64>,
-    ) -> Option<Self> {
+impl Sums {
+    fn of<'a>(takes: impl Iterator<Item = &'a Motion>, scale: &BTreeMap<&str, f64>) -> Self {
         let mut sums: BTreeMap<String, (f64, usize)> = BTreeMap::new();
         for t in takes {
             for (name, s) in &t.std {
@@ -214,15 +217,31 @@ impl Profile {
                 }
             }
         }
-        (!sums.is_empty()).then(|| {
-            Profile(
-                sums.into_iter()
-                    .map(|(name, (sum, n))| (name, sum / n as f64))
-                    .collect(),
-            )
-        })
+        Sums(sums)
     }
 
+    /// The mean per channel, without `leave_out` (one of the summed takes); none where no
+    /// other take has a channel.
+    fn profile(&self, leave_out: Option<&Motion>, scale: &BTreeMap<&str, f64>) -> Option<Profile> {
+        let means: BTreeMap<String, f64> = (self.0.iter())
+            .filter_map(|(name, &(sum, n))| {
+                let own =
+                    leave_out.and_then(|t| Some(t.std.get(name)? / scale.get(name.as_str())?));
+                let (sum, n) = match own {
+                    Some(s) => (sum - s, n - 1),
+                    None => (sum, n),
+                };
+                (n > 0).then(|| (name.clone(), sum / n as f64))
+            })
+            .collect();
+        (!means.is_empty()).then_some(Profile(means))
+    }
+}
+
+/// A manner's mean motion per channel, in units of the channel's scale.
+struct Profile(BTreeMap<String, f64>);
+
+impl Profile {
     /// Per shared channel: its weight and the squared log ratio of the take's motion to this.
     fn terms<'a>(
         &'a self,
@@ -264,7 +283,7 @@ fn contrasts(
                 name: name.to_string(),
                 std: take.std[name],
                 manner_std: own.0[name] * unit,
-                like_std: like.0.get(name).map_or(f64::NAN, |p| p * unit),
+                like_std: like.0.get(name).map(|p| p * unit),
             };
             (gain, contrast)
         })
@@ -350,7 +369,7 @@ mod tests {
             "the jaw moves alike in both"
         );
         assert_eq!(d.channels[0].std, 0.0);
-        assert!(d.channels[0].manner_std > 0.2 && d.channels[0].like_std == 0.0);
+        assert!(d.channels[0].manner_std > 0.2 && d.channels[0].like_std == Some(0.0));
         let line = d.to_string();
         assert!(
             line.starts_with("r1 is published in manner \"wide\" but moves like the \"round\"")
