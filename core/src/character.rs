@@ -65,6 +65,15 @@ impl Cast {
             condition: true,
         }
     }
+
+    /// A conditioned cast of one character's `manners`, keying in `default` where none is named.
+    pub fn of_manners(manners: Vec<String>, default: &str) -> Cast {
+        Cast {
+            by: CastBy::Manner,
+            default: Some(default.to_string()),
+            ..Cast::of_characters(manners)
+        }
+    }
 }
 
 /// What a cast's members are (`[cast] by = "character" | "manner"`).

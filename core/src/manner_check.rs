@@ -306,7 +306,7 @@ fn std_dev(v: &[f64]) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::character::{Cast, CastBy};
+    use crate::character::Cast;
 
     /// A SYNTHETIC take: `wide` moves the lip corners, `round` the pucker; both move the jaw.
     fn motion(seed: u64, take: &str, style: &str, manner: Option<&str>) -> Motion {
@@ -335,12 +335,10 @@ mod tests {
 
     fn cast() -> Character {
         let mut c = Character::new("kim", 24.0);
-        c.cast = Some(Cast {
-            members: vec!["wide".into(), "round".into()],
-            by: CastBy::Manner,
-            default: Some("wide".into()),
-            condition: true,
-        });
+        c.cast = Some(Cast::of_manners(
+            vec!["wide".into(), "round".into()],
+            "wide",
+        ));
         c
     }
 

@@ -5,7 +5,7 @@
 
 use std::sync::OnceLock;
 
-use audio2rig_core::character::{Cast, CastBy, Character};
+use audio2rig_core::character::{Cast, Character};
 use audio2rig_core::dataset::Take;
 use audio2rig_core::formats::settings::Settings;
 use audio2rig_core::infer::{InferOptions, Model};
@@ -376,11 +376,10 @@ fn a_hostile_calibration_is_refused() {
 #[test]
 fn a_cast_by_manner_keys_in_the_manner_named_else_the_default() {
     let mut sam = Character::new("sam", 24.0);
-    sam.cast = Some(Cast {
-        by: CastBy::Manner,
-        default: Some("small".into()),
-        ..Cast::of_characters(vec!["small".into(), "big".into()])
-    });
+    sam.cast = Some(Cast::of_manners(
+        vec!["small".into(), "big".into()],
+        "small",
+    ));
     let mut takes = takes();
     for (i, t) in takes.iter_mut().enumerate() {
         // ann's small jaw, bob's big one; ann's second take names no manner.

@@ -473,7 +473,7 @@ async fn promote(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use audio2rig_core::character::{Cast, CastBy, Character};
+    use audio2rig_core::character::{Cast, Character};
     use audio2rig_core::nets::testing::styled_take;
     use audio2rig_core::synthetic::Style;
 
@@ -483,12 +483,10 @@ mod tests {
     #[test]
     fn a_doubted_manner_is_in_the_manifests_warnings() {
         let mut c = Character::new("sam", 24.0);
-        c.cast = Some(Cast {
-            members: vec!["wide".into(), "still".into()],
-            by: CastBy::Manner,
-            default: Some("wide".into()),
-            condition: true,
-        });
+        c.cast = Some(Cast::of_manners(
+            vec!["wide".into(), "still".into()],
+            "wide",
+        ));
         let take = |seed: u64, style: &str, label: &str| {
             let mut t =
                 styled_take(seed, 6.0, (24.0, 1001), 0.0, ("sam", &Style::default())).unwrap();
