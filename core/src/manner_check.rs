@@ -14,7 +14,7 @@
 use std::collections::BTreeMap;
 use std::fmt;
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::character::Character;
 use crate::dataset::Take;
@@ -67,8 +67,9 @@ impl Motion {
     }
 }
 
-/// A take whose motion is nearer another manner's takes than its own's.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+/// A take whose motion is nearer another manner's takes than its own's (the daemon keeps it in
+/// the model's manifest, and `GET /status` carries it: the field names are a stored format).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct MannerDoubt {
     pub take: String,
     /// The manner it trains as.
@@ -85,7 +86,7 @@ pub struct MannerDoubt {
 }
 
 /// A channel's standard deviation in the take, and its mean over each manner's other takes.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ChannelContrast {
     pub name: String,
     pub std: f64,

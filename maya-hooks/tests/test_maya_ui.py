@@ -302,13 +302,50 @@ def test_preview_window_shows_the_key_files_notes(
     assert shown["label"] == f"Note: {note}" and shown["wordWrap"] is True
 
 
-def status_body(manners: list[str]) -> bytes:
+def status_body(manners: list[str], doubts: list[dict[str, Any]] | None = None) -> bytes:
     """`GET /status` as the daemon answers it (daemon/src/service/status.rs: `models[]` with
-    each character's `manners`, the default first; none for a character without)."""
-    model = {"character": "shirley", "versions": 1, "rejected": 0}
+    each character's `manners`, the default first, and `manner_doubts`; none for a character
+    without)."""
+    model: dict[str, Any] = {"character": "shirley", "versions": 1, "rejected": 0}
     if manners:
         model["manners"] = manners
+    if doubts:
+        model["manner_doubts"] = doubts
     return json.dumps({"queue": {}, "models": [model, {"character": "sam"}]}).encode()
+
+
+def doubt(take: str) -> dict[str, Any]:
+    """A `manner_doubts` entry as the daemon serialises core/src/manner_check.rs's MannerDoubt."""
+    channel = {"name": "mouth_pucker_l", "std": 0.0, "manner_std": 0.12, "like_std": None}
+    return {
+        "take": take,
+        "manner": "pucker",
+        "named": True,
+        "like": "oh",
+        "distance": 1.25,
+        "like_distance": 0.17,
+        "channels": [channel],
+    }
+
+
+def test_publish_window_shows_the_daemons_doubt_on_this_shots_manner(
+    tmp_path: Path, daemon: FakeDaemon
+):
+    doubts = [doubt("sq010/sh0020/shirley/v002"), doubt("sq010/sh0030/shirley/v001")]
+    daemon.respond_get = lambda path: (200, status_body(["pucker", "oh"], doubts))
+    m = shot_maya(tmp_path)
+    maya_ui.publish_window(m, DaemonClient(daemon.url))
+    shown = [w["label"] for w in m.widgets("text") if w["label"].startswith("Check:")]
+    assert shown == [
+        "Check: v002 of this shot is published as 'pucker' but its curves move like the 'oh' "
+        "shots (mouth_pucker_l moves by 0.000, the 'pucker' shots by 0.120): check its manner, "
+        "and publish again if it is wrong"
+    ]
+    # Another shot's doubt is not this one's.
+    daemon.respond_get = lambda path: (200, status_body(["pucker", "oh"], doubts[1:]))
+    m.ui.clear()
+    maya_ui.publish_window(m, DaemonClient(daemon.url))
+    assert not [w for w in m.widgets("text") if w["label"].startswith("Check:")]
 
 
 def test_publish_window_offers_the_cast_manners(
@@ -362,6 +399,8 @@ def test_daemon_client_refuses_a_malformed_status(daemon: FakeDaemon):
         b'{"models": 3}',
         b"[]",
         b'{"models": [{"character": "shirley", "manners": [1]}]}',
+        b'{"models": [{"character": "shirley", "manner_doubts": {}}]}',
+        b'{"models": [{"character": "shirley", "manner_doubts": [{"take": "a/b/c/v001"}]}]}',
     ]:
         daemon.respond_get = lambda path, body=body: (200, body)
         with pytest.raises(DaemonError, match="status"):

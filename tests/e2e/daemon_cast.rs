@@ -241,7 +241,7 @@ fn a_cast_by_manner_keys_each_drop_in_the_manner_it_names() {
     }
     // The manners differ in how far the jaw opens, not in which controllers move: no publish's
     // label is doubted (docs/character.md, "Manners").
-    assert!(!status.contains("manner: "), "{status}");
+    assert!(!status.contains("manner doubt"), "{status}");
     // The JSON the Maya publish window reads its manner menu from (`GET /status` alike).
     let json = run_ok(&[
         "status",

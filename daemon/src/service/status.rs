@@ -9,6 +9,7 @@ use audio2rig_jobs::{Hosts, JobFilter, JobKind, JobState, ModelState, ModelStore
 use serde::{Deserialize, Serialize};
 
 use audio2rig_core::character::Character;
+use audio2rig_core::manner_check::MannerDoubt;
 
 use crate::service::jobs::train::{MemberData, TrainedOn};
 use crate::service::state::{Handle, RecentError};
@@ -89,6 +90,10 @@ pub struct CharacterModels {
     /// move in too few shots; docs/character.md).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub data_warnings: Vec<String>,
+    /// The newest model's shots whose curves move like another manner than they trained as
+    /// (docs/character.md, "Manners"; the Maya publish window shows its shot's).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub manner_doubts: Vec<MannerDoubt>,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -211,6 +216,7 @@ impl CharacterModels {
             member_data: BTreeMap::new(),
             training_error: None,
             data_warnings: Vec::new(),
+            manner_doubts: Vec::new(),
         }
     }
 }
@@ -248,6 +254,7 @@ async fn character_models(
         entry.versions += 1;
         if entry.latest_version.is_none_or(|v| m.version > v) {
             entry.data_warnings = TrainedOn::data_warnings_of(&m.manifest);
+            entry.manner_doubts = TrainedOn::manner_doubts_of(&m.manifest);
             entry.member_data = TrainedOn::members_of(&m.manifest);
         }
         entry.latest_version = Some(entry.latest_version.unwrap_or(0).max(m.version));
@@ -522,6 +529,9 @@ fn render_models(out: &mut String, r: &StatusReport) {
         for w in &m.data_warnings {
             let _ = writeln!(out, "  {:<16} warning: {w}", "");
         }
+        for d in &m.manner_doubts {
+            let _ = writeln!(out, "  {:<16} manner doubt: {d}", "");
+        }
     }
 }
 
@@ -587,5 +597,34 @@ mod tests {
             ]
         );
         assert!(manner_lines(&CharacterModels::none("sam")).is_empty());
+    }
+
+    #[test]
+    fn the_newest_models_manner_doubts_are_listed_under_the_character() {
+        let doubt = MannerDoubt {
+            take: "sq010/sh020/shirley/v002".into(),
+            manner: "pucker".into(),
+            named: true,
+            like: "oh".into(),
+            distance: 1.25,
+            like_distance: 0.17,
+            channels: Vec::new(),
+        };
+        let report = |doubts: Vec<MannerDoubt>| StatusReport {
+            daemon: None,
+            queue: QueueStatus::default(),
+            models: vec![CharacterModels {
+                manner_doubts: doubts,
+                ..CharacterModels::none("shirley")
+            }],
+            shots: BTreeMap::new(),
+            waiting_drops: Vec::new(),
+            last_errors: Vec::new(),
+            hosts: Vec::new(),
+        };
+        let text = render(&report(vec![doubt.clone()]));
+        let line = format!("  {:<16} manner doubt: {doubt}\n", "");
+        assert!(text.contains(&line), "{line:?} in\n{text}");
+        assert!(!render(&report(Vec::new())).contains("manner doubt"));
     }
 }

@@ -16,7 +16,7 @@ from .drop import DropOptions, drop_sound
 from .errors import HookError, MappingError
 from .layout import Layout, find_results
 from .maya_adapter import MayaScene
-from .preview import DaemonClient, PreviewSession, preview_settings
+from .preview import CharacterStatus, DaemonClient, PreviewSession, preview_settings
 from .publish import PublishOptions, publish
 from .pull import (
     ADDITIVE,
@@ -247,17 +247,18 @@ def publish_options(cmds: Any, layout: Layout, emotion: Mapping[str, float]) -> 
     )
 
 
-def known_manners(cmds: Any, client: DaemonClient | None = None) -> list[str]:
-    """The settings' character's manners as the daemon lists them (the default first); none
-    when it has none, or no daemon answers (publishing needs no daemon)."""
+def known_status(cmds: Any, client: DaemonClient | None = None) -> CharacterStatus:
+    """What the daemon says of the settings' character: its manners (the default first) and
+    manner doubts; nothing when it has none, or no daemon answers (publishing needs no
+    daemon)."""
     character = get_var(cmds, "character")
     if not character:
-        return []
+        return CharacterStatus([], [])
     try:
-        return (client or DaemonClient(timeout=2.0)).manners(character)
+        return (client or DaemonClient(timeout=2.0)).character_status(character)
     except HookError as e:
         print(f"{TITLE}: manners not listed: {e}")
-        return []
+        return CharacterStatus([], [])
 
 
 def publish_window(cmds: Any = None, client: DaemonClient | None = None) -> None:
@@ -276,7 +277,8 @@ def publish_window(cmds: Any = None, client: DaemonClient | None = None) -> None
     # How the shot was animated, for a cast by manner: a menu of the manners the daemon lists
     # (the default first), else a field. The choice becomes the settings' manner, which the
     # live preview keys in too.
-    manners = known_manners(cmds, client)
+    status = known_status(cmds, client)
+    manners = status.manners
     current = get_var(cmds, "manner")
     if manners:
         manner = cmds.optionMenuGrp(label="Manner of this shot")
@@ -287,6 +289,13 @@ def publish_window(cmds: Any = None, client: DaemonClient | None = None) -> None
         cmds.optionMenuGrp(manner, edit=True, select=chosen + 1)
     else:
         manner = cmds.textFieldGrp(label="Manner (empty: none)", text=current)
+    # The daemon's last training found this shot's curves unlike its manner's other shots.
+    try:
+        seq, shot = shot_of_scene(cmds, layout_for(cmds))
+    except HookError:
+        seq = shot = ""
+    for doubt in (d for d in status.manner_doubts if seq and d.of_shot(seq, shot)):
+        cmds.text(label=f"Check: {doubt.summary()}", align="left", wordWrap=True)
 
     def chosen_manner() -> str:
         if manners:

@@ -22,7 +22,7 @@ import os
 import urllib.error
 import urllib.parse
 import urllib.request
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from typing import Any, Callable, Mapping, Sequence
 
 from . import formats
@@ -38,6 +38,55 @@ URL_ENV = "AUDIO2RIG_API"
 
 def default_url() -> str:
     return os.environ.get(URL_ENV, DEFAULT_URL).rstrip("/")
+
+
+@dataclass(frozen=True)
+class MannerDoubt:
+    """A published take whose curves move like another manner than the one it trains as (the
+    daemon's `manner_doubts`, docs/character.md, "Manners")."""
+
+    take: str  # seq/shot/character/vNNN
+    manner: str
+    like: str
+    # The channel that tells most: (name, its std in the take, in `manner`'s other takes).
+    channel: tuple[str, float, float] | None
+
+    @staticmethod
+    def parse(d: Any, url: str) -> MannerDoubt:
+        try:
+            take, manner, like = (d[k] for k in ("take", "manner", "like"))
+            channels = d.get("channels") or []
+            first = channels[0] if channels else None
+            channel = (
+                (str(first["name"]), float(first["std"]), float(first["manner_std"]))
+                if first
+                else None
+            )
+        except (KeyError, TypeError, AttributeError, ValueError, IndexError) as e:
+            raise DaemonError(f"{url}: not a manner doubt ({e})") from None
+        if not all(isinstance(x, str) for x in (take, manner, like)):
+            raise DaemonError(f"{url}: a manner doubt's take and manners must be names")
+        return MannerDoubt(take, manner, like, channel)
+
+    def of_shot(self, seq: str, shot: str) -> bool:
+        return self.take.startswith(f"{seq}/{shot}/")
+
+    def summary(self) -> str:
+        version = self.take.rsplit("/", 1)[-1]
+        text = (
+            f"{version} of this shot is published as {self.manner!r} but its curves move like "
+            f"the {self.like!r} shots"
+        )
+        if self.channel:
+            name, std, manner_std = self.channel
+            text += f" ({name} moves by {std:.3f}, the {self.manner!r} shots by {manner_std:.3f})"
+        return text + ": check its manner, and publish again if it is wrong"
+
+
+@dataclass(frozen=True)
+class CharacterStatus:
+    manners: list[str]
+    manner_doubts: list[MannerDoubt]
 
 
 class DaemonClient:
@@ -103,20 +152,27 @@ class DaemonClient:
             r.mtime = max(r.mtime, mtime)
         return sorted(by_name.values(), key=lambda r: -r.mtime)
 
-    def manners(self, character: str) -> list[str]:
-        """The manners of `character`'s cast by manner as the daemon's `GET /status` lists them,
-        the cast's default first; none for a character without manners."""
+    def character_status(self, character: str) -> CharacterStatus:
+        """What the daemon's `GET /status` says of `character`: its cast's manners (the default
+        first; none for a character without) and its newest model's manner doubts."""
         url = f"{self.base_url}/status"
         raw = self._request(url, None)
         try:
             models = json.loads(raw.decode("utf-8"))["models"]
             entry = next((m for m in models if m["character"] == character), {})
             manners = entry.get("manners", [])
+            doubts = entry.get("manner_doubts", [])
         except (ValueError, KeyError, TypeError, AttributeError) as e:
             raise DaemonError(f"{url}: not a status report ({e})") from None
         if not isinstance(manners, list) or not all(isinstance(m, str) for m in manners):
             raise DaemonError(f"{url}: manners of {character!r} are not a list of names")
-        return manners
+        if not isinstance(doubts, list):
+            raise DaemonError(f"{url}: manner doubts of {character!r} are not a list")
+        return CharacterStatus(manners, [MannerDoubt.parse(d, url) for d in doubts])
+
+    def manners(self, character: str) -> list[str]:
+        """[`character_status`]'s manners."""
+        return self.character_status(character).manners
 
     def _request(self, url: str, body: Mapping[str, Any] | None) -> bytes:
         request = urllib.request.Request(

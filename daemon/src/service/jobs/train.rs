@@ -52,11 +52,14 @@ pub struct TrainedOn {
     /// [`engine::ENGINE`].
     pub engine: String,
     pub training_seconds: f64,
-    /// What the data was too little for ([`audio2rig_core::coverage`]), and the takes whose
-    /// curves doubt their manner ([`audio2rig_core::manner_check`]): `status` shows the newest
-    /// model's.
+    /// What the data was too little for ([`audio2rig_core::coverage`]): `status` shows the
+    /// newest model's.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub data_warnings: Vec<String>,
+    /// The takes whose curves move like another manner than they trained as
+    /// ([`audio2rig_core::manner_check`]): `status` shows the newest model's.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub manner_doubts: Vec<MannerDoubt>,
     /// A cast's data member by member (`status` shows a cast by manner's from the newest
     /// model, as the shots' manners are in their publishes, not the database).
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
@@ -104,15 +107,6 @@ impl DataSummary {
     }
 }
 
-impl DataSummary {
-    /// What the manifest's `data_warnings` keeps for `status`: the warnings, then the doubts.
-    fn manifest_warnings(&self) -> Vec<String> {
-        (self.warnings.iter().cloned())
-            .chain(self.doubts.iter().map(|d| format!("manner: {d}")))
-            .collect()
-    }
-}
-
 impl TrainedOn {
     /// As the manifest's `other` map.
     pub fn to_other(&self) -> Result<BTreeMap<String, serde_json::Value>, serde_json::Error> {
@@ -138,6 +132,15 @@ impl TrainedOn {
             .other
             .get("data_warnings")
             .and_then(|v| Vec::<String>::deserialize(v).ok())
+            .unwrap_or_default()
+    }
+
+    /// The manner doubts a manifest records.
+    pub fn manner_doubts_of(manifest: &TrainingManifest) -> Vec<MannerDoubt> {
+        manifest
+            .other
+            .get("manner_doubts")
+            .and_then(|v| Vec::<MannerDoubt>::deserialize(v).ok())
             .unwrap_or_default()
     }
 
@@ -416,7 +419,8 @@ async fn save(
         },
         engine: engine::ENGINE.into(),
         training_seconds: started.elapsed().as_secs_f64(),
-        data_warnings: data.manifest_warnings(),
+        data_warnings: data.warnings,
+        manner_doubts: data.doubts,
         members: data.members,
     }
     .to_other()
@@ -478,10 +482,9 @@ mod tests {
     use audio2rig_core::synthetic::Style;
 
     /// A SYNTHETIC cast by manner whose `still` takes hold the mouth's width: a `wide` take
-    /// published as `still` is in the manifest's warnings for `status`, beside the too little
-    /// data.
+    /// published as `still` is doubted, and the manifest keeps the doubt for `status`.
     #[test]
-    fn a_doubted_manner_is_in_the_manifests_warnings() {
+    fn a_doubted_manner_is_kept_in_the_manifest() {
         let mut c = Character::new("sam", 24.0);
         c.cast = Some(Cast::of_manners(
             vec!["wide".into(), "still".into()],
@@ -510,20 +513,29 @@ mod tests {
         takes.push(take(5, "wide", "still"));
         let data = DataSummary::of(&c, &takes);
         assert_eq!(data.doubts.len(), 1, "{:?}", data.doubts);
-        assert_eq!(data.doubts[0].take, takes[4].name);
-        let warnings = data.manifest_warnings();
-        assert!(
-            !data.warnings.is_empty(),
-            "one minute of audio is too little"
+        let d = &data.doubts[0];
+        assert_eq!(
+            (d.take.as_str(), d.like.as_str()),
+            (takes[4].name.as_str(), "wide")
         );
-        assert_eq!(warnings[..data.warnings.len()], data.warnings[..]);
-        let last = warnings.last().unwrap();
-        assert!(
-            last.starts_with(&format!(
-                "manner: {} is published in manner \"still\"",
-                takes[4].name
-            )) && last.contains("mouth_ctrl.wide"),
-            "{last}"
+        assert_eq!(d.channels[0].name, "mouth_ctrl.wide");
+        let trained = TrainedOn {
+            data_hash: "h".into(),
+            mode: Mode::Full,
+            engine: engine::ENGINE.into(),
+            training_seconds: 1.0,
+            data_warnings: data.warnings,
+            manner_doubts: data.doubts.clone(),
+            members: data.members,
+        };
+        let manifest = TrainingManifest {
+            other: trained.to_other().unwrap(),
+            ..Default::default()
+        };
+        assert_eq!(TrainedOn::manner_doubts_of(&manifest), data.doubts);
+        assert_eq!(
+            TrainedOn::manner_doubts_of(&TrainingManifest::default()),
+            []
         );
     }
 }
