@@ -4,7 +4,7 @@
 //! nothing else would say so: the held-out scores only fall.
 //!
 //! A manner shows in which controllers an animator moves and how far (FACEGOOD's `oh` takes hold
-//! `mouth_pucker_l/r` still, std 0.000, where the `pucker` takes move them by 0.12-0.14). So a
+//! `mouth_pucker_l/r` still, std 0.000, where the `pucker` takes move them by 0.10-0.14). So a
 //! take's motion is its standard deviation per channel, in units of that channel's mean over the
 //! takes; a manner's profile is the mean motion of its other takes; and a take is in doubt when
 //! another manner's profile is [`RATIO`] times nearer than its own, and its own at least
