@@ -341,6 +341,15 @@ def test_publish_window_shows_the_daemons_doubt_on_this_shots_manner(
         "shots (mouth_pucker_l moves by 0.000, the 'pucker' shots by 0.120): check its manner, "
         "and publish again if it is wrong"
     ]
+    # A publish that names no manner trains as the default: the window says so.
+    unnamed = {**doubt("sq010/sh0020/shirley/v003"), "named": False}
+    daemon.respond_get = lambda path: (200, status_body(["pucker", "oh"], [unnamed]))
+    m.ui.clear()
+    maya_ui.publish_window(m, DaemonClient(daemon.url))
+    (label,) = [w["label"] for w in m.widgets("text") if w["label"].startswith("Check:")]
+    assert label.startswith(
+        "Check: v003 of this shot names no manner (so trains as the default, 'pucker') but"
+    )
     # Another shot's doubt is not this one's.
     daemon.respond_get = lambda path: (200, status_body(["pucker", "oh"], doubts[1:]))
     m.ui.clear()

@@ -50,6 +50,8 @@ class MannerDoubt:
     like: str
     # The channel that tells most: (name, its std in the take, in `manner`'s other takes).
     channel: tuple[str, float, float] | None
+    # Whether its publish names `manner` (else it trains as the cast's default).
+    named: bool = True
 
     @staticmethod
     def parse(d: Any, url: str) -> MannerDoubt:
@@ -64,19 +66,22 @@ class MannerDoubt:
             )
         except (KeyError, TypeError, AttributeError, ValueError, IndexError) as e:
             raise DaemonError(f"{url}: not a manner doubt ({e})") from None
-        if not all(isinstance(x, str) for x in (take, manner, like)):
+        named = d.get("named", True)
+        if not all(isinstance(x, str) for x in (take, manner, like)) or not isinstance(named, bool):
             raise DaemonError(f"{url}: a manner doubt's take and manners must be names")
-        return MannerDoubt(take, manner, like, channel)
+        return MannerDoubt(take, manner, like, channel, named)
 
     def of_shot(self, seq: str, shot: str) -> bool:
         return self.take.startswith(f"{seq}/{shot}/")
 
     def summary(self) -> str:
         version = self.take.rsplit("/", 1)[-1]
-        text = (
-            f"{version} of this shot is published as {self.manner!r} but its curves move like "
-            f"the {self.like!r} shots"
+        label = (
+            f"is published as {self.manner!r}"
+            if self.named
+            else f"names no manner (so trains as the default, {self.manner!r})"
         )
+        text = f"{version} of this shot {label} but its curves move like the {self.like!r} shots"
         if self.channel:
             name, std, manner_std = self.channel
             text += f" ({name} moves by {std:.3f}, the {self.manner!r} shots by {manner_std:.3f})"
