@@ -17,8 +17,7 @@ use crate::nets::bundle::{
     Bundle, BundleHeader, KeySource, PartHeader, PartNets, RidgeBlend, SlopeSource,
 };
 use crate::nets::condition;
-use crate::nets::data::{self, INFER_CHUNK, INFER_OVERLAP};
-use crate::nets::dropout::Dropout;
+use crate::nets::data;
 use crate::nets::features::{self, FeatureNorm};
 use crate::{Error, Result};
 
@@ -483,13 +482,7 @@ pub fn dense_from_outputs(
         value_units(cols, shift.then_some(header.mean.as_slice()), &header.std)
     };
     let (key_prob, in_slope, out_slope) = if header.has_key_net {
-        let k = data::chunked_inputs(
-            &[(features, rate), (&curve, 1), (cond, 1)],
-            frames,
-            INFER_CHUNK,
-            INFER_OVERLAP,
-            &|x| nets.keys.forward(&x[0], &x[1], &x[2], &Dropout::Off),
-        );
+        let k = nets.keys.forward_take(features, &curve, cond, frames, rate);
         (
             key_probabilities(&k),
             denorm(data::columns(&k.select(2, 1)), false),

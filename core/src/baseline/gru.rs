@@ -12,7 +12,7 @@ use tch::{Device, Kind, Tensor, nn};
 use crate::dataset::{Take, channel_means};
 use crate::metrics;
 use crate::nets::config::{Augment, EncoderConfig, Schedule};
-use crate::nets::data::{self, INFER_CHUNK, INFER_OVERLAP, Rng, TakeTensors};
+use crate::nets::data::{self, Rng, TakeTensors};
 use crate::nets::dropout::{self, Dropout};
 use crate::nets::encoder::Encoder;
 use crate::nets::features::{self, FeatureNorm};
@@ -216,11 +216,9 @@ impl GruBaseline {
         let x = Tensor::from_slice(&f)
             .view([(n * self.norm.rate) as i64, self.norm.bands as i64])
             .to_device(self.device);
-        let y = data::chunked(&x, n, self.norm.rate, INFER_CHUNK, INFER_OVERLAP, &|x| {
-            self.encoder
-                .forward(x, None, &Dropout::Off)
-                .apply(&self.head)
-        });
+        let y = self
+            .encoder
+            .forward_take(&x, None, n, self.norm.rate, &|h| h.apply(&self.head));
         Ok(crate::infer::value_units(
             data::columns(&y),
             Some(&self.mean),

@@ -5,7 +5,6 @@ use tch::{Tensor, nn};
 
 use super::config::{AudioNetConfig, AudioOutput};
 use super::cvae::Cvae;
-use super::data::{self, INFER_CHUNK, INFER_OVERLAP};
 use super::dropout::Dropout;
 use super::encoder::Encoder;
 
@@ -134,35 +133,37 @@ impl AudioNet {
 
     /// `[batch, frames * rate, bands]` -> `[batch, frames, ..]`.
     pub fn forward(&self, x: &Tensor, drop: &Dropout) -> AudioOut {
-        let h = self
+        self.head(&self.encoder.forward(x, None, drop), drop)
+    }
+
+    /// A whole take's features `[frames * rate, bands]` -> `[frames, ..]` (no dropout; the
+    /// encoder's [`Encoder::forward_take`]).
+    pub fn forward_take(&self, features: &Tensor, frames: usize, rate: usize) -> AudioOut {
+        let latent_dim = self.out.ws.size()[0];
+        let y = self
             .encoder
-            .forward(x, None, drop)
-            .apply(&self.hidden)
-            .relu();
-        let h = drop.apply(&h, self.dropout);
+            .forward_take(features, None, frames, rate, &|h| {
+                let o = self.head(h, &Dropout::Off);
+                match o.residual {
+                    Some(r) => Tensor::cat(&[o.latent, r], -1),
+                    None => o.latent,
+                }
+            });
+        let width = y.size()[1];
         AudioOut {
-            latent: h.apply(&self.out),
-            residual: self.residual.as_ref().map(|r| h.apply(r)),
+            latent: y.narrow(1, 0, latent_dim),
+            residual: (width > latent_dim).then(|| y.narrow(1, latent_dim, width - latent_dim)),
             output: self.output,
             member: self.member.as_ref().map(MemberHead::shallow_clone),
         }
     }
 
-    /// A whole take's features `[frames * rate, bands]` -> `[frames, ..]` (no dropout), in the
-    /// overlapping windows of [`data::chunked`].
-    pub fn forward_take(&self, features: &Tensor, frames: usize, rate: usize) -> AudioOut {
-        let latent_dim = self.out.ws.size()[0];
-        let y = data::chunked(features, frames, rate, INFER_CHUNK, INFER_OVERLAP, &|x| {
-            let o = self.forward(x, &Dropout::Off);
-            match o.residual {
-                Some(r) => Tensor::cat(&[o.latent, r], -1),
-                None => o.latent,
-            }
-        });
-        let width = y.size()[1];
+    /// The heads on the encoder's output `[.., out_dim]`.
+    fn head(&self, h: &Tensor, drop: &Dropout) -> AudioOut {
+        let h = drop.apply(&h.apply(&self.hidden).relu(), self.dropout);
         AudioOut {
-            latent: y.narrow(1, 0, latent_dim),
-            residual: (width > latent_dim).then(|| y.narrow(1, latent_dim, width - latent_dim)),
+            latent: h.apply(&self.out),
+            residual: self.residual.as_ref().map(|r| h.apply(r)),
             output: self.output,
             member: self.member.as_ref().map(MemberHead::shallow_clone),
         }
@@ -271,7 +272,7 @@ mod tests {
     use tch::{Device, Kind, nn};
 
     use super::*;
-    use crate::nets::TrainConfig;
+    use crate::nets::{TrainConfig, data};
 
     #[test]
     fn the_member_head_scales_and_shifts_each_members_values_only() {

@@ -62,6 +62,33 @@ impl KeyNet {
     /// last `members` columns are the member's one-hot (read only in a conditioned cast) ->
     /// `[batch, frames, channels, 3]`: logit, in slope, out slope.
     pub fn forward(&self, x: &Tensor, curve: &Tensor, cond: &Tensor, drop: &Dropout) -> Tensor {
+        let extra = self.extra(curve, cond);
+        self.head(&self.encoder.forward(x, extra.as_ref(), drop), drop)
+    }
+
+    /// A whole take: features `[frames * rate, bands]`, curve `[frames, channels]` and
+    /// condition `[frames, ..]` -> `[frames, channels, 3]` (no dropout; the encoder's
+    /// [`Encoder::forward_take`]).
+    pub fn forward_take(
+        &self,
+        features: &Tensor,
+        curve: &Tensor,
+        cond: &Tensor,
+        frames: usize,
+        rate: usize,
+    ) -> Tensor {
+        let extra = self
+            .extra(&curve.unsqueeze(0), &cond.unsqueeze(0))
+            .map(|e| e.squeeze_dim(0));
+        self.encoder
+            .forward_take(features, extra.as_ref(), frames, rate, &|h| {
+                self.head(h, &Dropout::Off)
+            })
+    }
+
+    /// The per-frame features beside the audio's, `[batch, frames, ..]`: the curve's and the
+    /// member's one-hot, where the net reads them.
+    fn extra(&self, curve: &Tensor, cond: &Tensor) -> Option<Tensor> {
         let mut extra: Vec<Tensor> = self
             .curve
             .iter()
@@ -76,17 +103,22 @@ impl KeyNet {
         if self.members > 0 {
             extra.push(super::condition::member_columns(cond, self.members));
         }
-        let extra = match extra.len() {
+        match extra.len() {
             0 => None,
             1 => extra.pop(),
             _ => Some(Tensor::cat(&extra, -1)),
-        };
-        let h = self.encoder.forward(x, extra.as_ref(), drop);
+        }
+    }
+
+    /// The heads on the encoder's output `[.., out_dim]` -> `[.., channels, 3]`.
+    fn head(&self, h: &Tensor, drop: &Dropout) -> Tensor {
         let y = drop
             .apply(&h.apply(&self.hidden).relu(), self.dropout)
             .apply(&self.out);
-        let s = y.size();
-        y.view([s[0], s[1], self.channels, 3])
+        let mut size = y.size();
+        size.pop();
+        size.extend([self.channels, 3]);
+        y.view(size.as_slice())
     }
 }
 
