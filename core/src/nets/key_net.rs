@@ -184,6 +184,30 @@ mod tests {
     }
 
     #[test]
+    fn a_take_shorter_than_a_window_gives_what_one_batch_gives() {
+        let _turn = crate::nets::turn::seeded(7);
+        let _guard = tch::no_grad_guard();
+        let frames = 40;
+        let x = Tensor::randn([frames * 4, 80], (Kind::Float, Device::Cpu));
+        let curve = Tensor::randn([frames, 5], (Kind::Float, Device::Cpu));
+        // 2 emotion weights, then the one-hot of 2 members (the second speaks).
+        let cond = Tensor::from_slice(&[0.3f32, 0.0, 0.0, 1.0])
+            .view([1, 4])
+            .expand([frames, 4], false);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let net = KeyNet::new(&vs.root(), 80, 5, 2, &TrainConfig::tiny().keys);
+        let take = net.forward_take(&x, &curve, &cond, frames as usize, 4);
+        let batch = net.forward(
+            &x.unsqueeze(0),
+            &curve.unsqueeze(0),
+            &cond.unsqueeze(0),
+            &Dropout::Off,
+        );
+        assert_eq!(take.size(), vec![frames, 5, 3]);
+        assert!(take.allclose(&batch.squeeze_dim(0), 1e-5, 1e-5, false));
+    }
+
+    #[test]
     fn a_cast_keynet_reads_the_member_and_only_the_member_columns() {
         let _turn = crate::nets::turn::seeded(4);
         let x = Tensor::randn([1, 32 * 4, 80], (Kind::Float, Device::Cpu));
