@@ -296,23 +296,11 @@ pub fn sample_batch(
     }
 }
 
-/// Runs `f` (`[b, len * rate, bands] -> [b, len, d]`) over a whole take's features
-/// `[frames * rate, bands]` in overlapping windows of `chunk + 2 * overlap` frames batched
-/// together, keeping each window's centre: a long take costs a few batched passes instead of one
-/// long sequential GRU walk, and every frame sees context like in training. Returns `[frames, d]`.
-pub fn chunked(
-    features: &Tensor,
-    frames: usize,
-    rate: usize,
-    chunk: usize,
-    overlap: usize,
-    f: &dyn Fn(&Tensor) -> Tensor,
-) -> Tensor {
-    chunked_inputs(&[(features, rate)], frames, chunk, overlap, &|x| f(&x[0]))
-}
-
-/// [`chunked`] over several aligned inputs, each `(tensor [frames * steps, d], steps per frame)`:
-/// `f` gets the same window of each.
+/// Runs `f` over aligned inputs of a whole take, each `(tensor [frames * steps, d], steps per
+/// frame)`, in overlapping windows of `chunk + 2 * overlap` frames batched together (`f` gets the
+/// same window of each, `[b, len * steps, d]`, and returns `[b, len, d']`), keeping each window's
+/// centre: a long take costs a few batched passes instead of one long sequential GRU walk, and
+/// every frame sees context like in training. Returns `[frames, d']`.
 pub fn chunked_inputs(
     inputs: &[(&Tensor, usize)],
     frames: usize,
@@ -400,7 +388,7 @@ mod tests {
                 .mean_dim(2, false, Kind::Float)
         };
         let whole = f(&x.unsqueeze(0)).squeeze_dim(0);
-        let pieces = chunked(&x, frames, 2, 8, 3, &f);
+        let pieces = chunked_inputs(&[(&x, 2)], frames, 8, 3, &|b| f(&b[0]));
         assert_eq!(pieces.size(), whole.size());
         assert!(pieces.allclose(&whole, 1e-6, 1e-6, false));
         // Windows taken a few at a time give the same frames as all at once.

@@ -95,8 +95,8 @@ impl Encoder {
     /// pieces that overlap by their reach (the same values as one pass); the GRU and the head run
     /// in the overlapping windows of [`data::chunked_inputs`], near the length of the chunks the
     /// GRU was trained on. Convolving each GRU window on its own redid the windows' overlap, a
-    /// quarter of their work (about a tenth of `infer`'s wall time, docs/experiments.md); the head runs in
-    /// the windows, so only its narrow output is kept for the whole take.
+    /// quarter of their work (about a tenth of `infer`'s wall time, docs/experiments.md); the
+    /// head runs in the windows, so only its narrow output is kept for the whole take.
     pub fn forward_take(
         &self,
         features: &Tensor,
