@@ -2,6 +2,8 @@
 //! condition, the audio features and the KeyNet targets; chunk sampling; chunked inference over a
 //! whole take.
 
+use std::ops::Range;
+
 use tch::{Device, Kind, Tensor};
 
 use crate::dataset::Take;
@@ -297,19 +299,25 @@ pub fn sample_batch(
 }
 
 /// Runs `f` over aligned inputs of a whole take, each `(tensor [frames * steps, d], steps per
-/// frame)`, in overlapping windows of `chunk + 2 * overlap` frames batched together (`f` gets the
-/// same window of each, `[b, len * steps, d]`, and returns `[b, len, d']`), keeping each window's
-/// centre: a long take costs a few batched passes instead of one long sequential GRU walk, and
-/// every frame sees context like in training. Returns `[frames, d']`.
+/// frame)`, in overlapping windows of `chunk + 2 * overlap` frames batched together, keeping each
+/// window's centre: a long take costs a few batched passes instead of one long sequential GRU
+/// walk, and every frame sees context like in training. `f` gets the same window of each input,
+/// `[b, len * steps, d]`, and the span of window frames that this batch keeps (every window's
+/// kept frames lie inside it), and returns `[b, len, d']`, whose frames outside the span are
+/// never read. Returns `[frames, d']`.
 pub fn chunked_inputs(
     inputs: &[(&Tensor, usize)],
     frames: usize,
     chunk: usize,
     overlap: usize,
-    f: &dyn Fn(&[Tensor]) -> Tensor,
+    f: &WindowFn,
 ) -> Tensor {
     chunked_inputs_in(inputs, frames, chunk, overlap, INFER_BATCH, f)
 }
+
+/// What [`chunked_inputs`] runs on each batch of windows: the windows of each input, and the
+/// span of window frames the batch keeps.
+pub type WindowFn<'a> = dyn Fn(&[Tensor], Range<usize>) -> Tensor + 'a;
 
 /// [`chunked_inputs`], calling `f` on at most `batch` windows at a time.
 pub fn chunked_inputs_in(
@@ -318,12 +326,12 @@ pub fn chunked_inputs_in(
     chunk: usize,
     overlap: usize,
     batch: usize,
-    f: &dyn Fn(&[Tensor]) -> Tensor,
+    f: &WindowFn,
 ) -> Tensor {
     let window = chunk + 2 * overlap;
     if frames <= window {
         let whole: Vec<Tensor> = inputs.iter().map(|(t, _)| t.unsqueeze(0)).collect();
-        return f(&whole).squeeze_dim(0);
+        return f(&whole, 0..frames).squeeze_dim(0);
     }
     let mut starts = Vec::new();
     let mut pieces = Vec::new();
@@ -350,7 +358,13 @@ pub fn chunked_inputs_in(
                 )
             })
             .collect();
-        let y = f(&windows);
+        let lo = pieces.iter().map(|&(off, _)| off).min().unwrap_or(0);
+        let hi = pieces
+            .iter()
+            .map(|&(off, keep)| off + keep)
+            .max()
+            .unwrap_or(window);
+        let y = f(&windows, lo..hi);
         parts.extend(
             pieces
                 .iter()
@@ -388,13 +402,43 @@ mod tests {
                 .mean_dim(2, false, Kind::Float)
         };
         let whole = f(&x.unsqueeze(0)).squeeze_dim(0);
-        let pieces = chunked_inputs(&[(&x, 2)], frames, 8, 3, &|b| f(&b[0]));
+        let pieces = chunked_inputs(&[(&x, 2)], frames, 8, 3, &|b, _| f(&b[0]));
         assert_eq!(pieces.size(), whole.size());
         assert!(pieces.allclose(&whole, 1e-6, 1e-6, false));
         // Windows taken a few at a time give the same frames as all at once.
         for batch in [1, 2, 5] {
-            let batched = chunked_inputs_in(&[(&x, 2)], frames, 8, 3, batch, &|b| f(&b[0]));
+            let batched = chunked_inputs_in(&[(&x, 2)], frames, 8, 3, batch, &|b, _| f(&b[0]));
             assert!(batched.allclose(&whole, 1e-6, 1e-6, false), "batch {batch}");
+            // Frames outside the span a batch keeps are never read: NaN there changes nothing.
+            let spanned = chunked_inputs_in(&[(&x, 2)], frames, 8, 3, batch, &|b, kept| {
+                let y = f(&b[0]);
+                let len = y.size()[1];
+                let inside = Tensor::arange(len, (Kind::Int64, Device::Cpu))
+                    .ge(kept.start as i64)
+                    .logical_and(
+                        &Tensor::arange(len, (Kind::Int64, Device::Cpu)).lt(kept.end as i64),
+                    )
+                    .view([1, len, 1]);
+                y.where_self(&inside, &y.full_like(f64::NAN))
+            });
+            assert!(
+                spanned.allclose(&whole, 1e-6, 1e-6, false),
+                "batch {batch}: a NaN was kept"
+            );
         }
+        // With one window a batch, a window inside the take keeps only its centre.
+        let spans = std::cell::RefCell::new(Vec::new());
+        let _ = chunked_inputs_in(&[(&x, 2)], frames, 8, 3, 1, &|b, kept| {
+            spans.borrow_mut().push(kept);
+            f(&b[0])
+        });
+        let spans = spans.into_inner();
+        assert_eq!(
+            spans[0],
+            0..8,
+            "the first window starts at the take's start"
+        );
+        assert_eq!(spans[1], 3..11);
+        assert_eq!(spans.len(), frames.div_ceil(8));
     }
 }

@@ -2,6 +2,8 @@
 //! baseline): a convolution over the sub-frame log-mel, stride-2 stages down to the frame rate,
 //! residual convolutions, one bidirectional GRU.
 
+use std::ops::Range;
+
 use tch::{Tensor, nn, nn::RNN};
 
 use super::config::EncoderConfig;
@@ -17,6 +19,10 @@ pub struct Encoder {
     stages: Vec<nn::Conv1D>,
     frame: Vec<nn::Conv1D>,
     gru: Option<nn::GRU>,
+    /// The GRU's weights of each direction (forward, then reverse: input, hidden, their
+    /// biases), the same tensors as `gru`'s, to run one direction alone (see [`Self::recur_in`]).
+    directions: [Vec<Tensor>; 2],
+    gru_hidden: i64,
     dropout: f64,
     /// Frames each side of a frame that its convolution features read: the zero padding at a
     /// piece's edge changes no frame further in (see [`Self::forward_take`]).
@@ -65,11 +71,24 @@ impl Encoder {
                 },
             )
         });
+        let directions = ["", "_reverse"].map(|suffix| match &gru {
+            Some(_) => ["weight_ih", "weight_hh", "bias_ih", "bias_hh"]
+                .iter()
+                .map(|w| {
+                    (p / "gru")
+                        .get(&format!("{w}_l0{suffix}"))
+                        .expect("nn::gru names a one-layer GRU's weights so")
+                })
+                .collect(),
+            None => Vec::new(),
+        });
         Encoder {
             first,
             stages,
             frame,
             gru,
+            directions,
+            gru_hidden: cfg.gru_hidden,
             dropout: cfg.dropout,
             // The first convolution and the stride-2 stages each read k / 2 steps of their
             // input, which sum to k / 2 frames; each residual layer reads one frame more. One
@@ -111,12 +130,12 @@ impl Encoder {
             CONV_PIECE,
             self.reach,
             1,
-            &|x| self.convolve(&x[0], &Dropout::Off),
+            &|x, _| self.convolve(&x[0], &Dropout::Off),
         );
         let mut inputs = vec![(&h, 1)];
         inputs.extend(extra.map(|e| (e, 1)));
-        data::chunked_inputs(&inputs, frames, INFER_CHUNK, INFER_OVERLAP, &|x| {
-            head(&self.recur(x[0].shallow_clone(), x.get(1)))
+        data::chunked_inputs(&inputs, frames, INFER_CHUNK, INFER_OVERLAP, &|x, kept| {
+            head(&self.recur_in(x[0].shallow_clone(), x.get(1), kept))
         })
     }
 
@@ -135,14 +154,41 @@ impl Encoder {
     /// The extra features joined, then the GRU: `[batch, frames, width]` -> `[batch, frames,
     /// out_dim]`.
     fn recur(&self, h: Tensor, extra: Option<&Tensor>) -> Tensor {
+        let len = h.size()[1] as usize;
+        self.recur_in(h, extra, 0..len)
+    }
+
+    /// [`Self::recur`] whose output is only needed at the frames `kept`: the forward direction
+    /// stops at the span's end and the reverse one starts at its start, since neither reads
+    /// past those frames to give the span's values (a window's overlap each side is needed by
+    /// one direction only; an eighth less of the GRU's work at inference). Frames outside the
+    /// span come back as zeros in the direction that skipped them.
+    fn recur_in(&self, h: Tensor, extra: Option<&Tensor>, kept: Range<usize>) -> Tensor {
         let h = match extra {
             Some(e) => Tensor::cat(&[h, e.shallow_clone()], 2),
             None => h,
         };
-        match &self.gru {
-            Some(gru) => gru.seq(&h.contiguous()).0,
-            None => h,
+        let Some(gru) = &self.gru else { return h };
+        let len = h.size()[1];
+        let (lo, hi) = (kept.start as i64, kept.end as i64);
+        if lo == 0 && hi == len {
+            return gru.seq(&h.contiguous()).0;
         }
+        let state = Tensor::zeros([1, h.size()[0], self.gru_hidden], (h.kind(), h.device()));
+        let run = |x: &Tensor, weights: &[Tensor]| {
+            x.contiguous()
+                .gru(&state, weights, true, 1, 0.0, false, false, true)
+                .0
+        };
+        let forward = run(&h.narrow(1, 0, hi), &self.directions[0]);
+        let reverse = run(&h.narrow(1, lo, len - lo).flip([1]), &self.directions[1]).flip([1]);
+        Tensor::cat(
+            &[
+                forward.constant_pad_nd([0, 0, 0, len - hi]),
+                reverse.constant_pad_nd([0, 0, lo, 0]),
+            ],
+            2,
+        )
     }
 }
 
@@ -178,7 +224,7 @@ mod tests {
             let x = Tensor::randn([(frames * rate) as i64, 10], (Kind::Float, Device::Cpu));
             let whole = enc.convolve(&x.unsqueeze(0), &Dropout::Off).squeeze_dim(0);
             let pieces = |overlap| {
-                data::chunked_inputs_in(&[(&x, rate)], frames, 16, overlap, 1, &|x| {
+                data::chunked_inputs_in(&[(&x, rate)], frames, 16, overlap, 1, &|x, _| {
                     enc.convolve(&x[0], &Dropout::Off)
                 })
             };
@@ -189,5 +235,50 @@ mod tests {
             assert!(gap(pieces(enc.reach - 1)) < 1e-5, "{layout}");
             assert!(gap(pieces(enc.reach - 2)) > 1e-4, "{layout}");
         }
+    }
+
+    /// Each direction run over only what the kept span needs gives the whole run's values
+    /// inside the span (with and without extra features), and the take's windows through
+    /// `forward_take` give what the whole windows through the bidirectional GRU give.
+    #[test]
+    fn the_gru_over_a_kept_span_gives_the_whole_runs_values_there() {
+        let _turn = crate::nets::turn::seeded(7);
+        let _guard = tch::no_grad_guard();
+        let cfg = TrainConfig::tiny().audio.encoder;
+        let width = *cfg.channels.last().unwrap();
+        for extra in [0, 3] {
+            let vs = nn::VarStore::new(Device::Cpu);
+            let enc = Encoder::new(&vs.root(), 10, extra, &cfg);
+            let h = Tensor::randn([4, 40, width], (Kind::Float, Device::Cpu));
+            let e = (extra > 0).then(|| Tensor::randn([4, 40, extra], (Kind::Float, Device::Cpu)));
+            let whole = enc.recur(h.shallow_clone(), e.as_ref());
+            for kept in [8..32, 0..20, 25..40, 0..40] {
+                let part = enc.recur_in(h.shallow_clone(), e.as_ref(), kept.clone());
+                let (lo, n) = (kept.start as i64, kept.len() as i64);
+                let gap =
+                    f64::try_from((part.narrow(1, lo, n) - whole.narrow(1, lo, n)).abs().max())
+                        .unwrap();
+                assert!(gap < 1e-6, "extra {extra}, span {kept:?}: {gap}");
+            }
+        }
+        // A take of several batches of windows, so that some batch keeps less than its windows.
+        let vs = nn::VarStore::new(Device::Cpu);
+        let enc = Encoder::new(&vs.root(), 10, 0, &cfg);
+        let rate = 4;
+        let frames = (INFER_CHUNK * (data::INFER_BATCH + 5)) as i64;
+        let x = Tensor::randn([frames * rate, 10], (Kind::Float, Device::Cpu));
+        let fast = enc.forward_take(&x, None, frames as usize, rate as usize, &|y| {
+            y.shallow_clone()
+        });
+        let h = enc.convolve(&x.unsqueeze(0), &Dropout::Off).squeeze_dim(0);
+        let full = data::chunked_inputs(
+            &[(&h, 1)],
+            frames as usize,
+            INFER_CHUNK,
+            INFER_OVERLAP,
+            &|y, _| enc.recur(y[0].shallow_clone(), None),
+        );
+        let gap = f64::try_from((fast - full).abs().max()).unwrap();
+        assert!(gap < 1e-5, "forward_take against whole windows: {gap}");
     }
 }
