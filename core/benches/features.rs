@@ -1,6 +1,6 @@
 //! Audio front-end throughput on one long take: WAV decode, resampling, log-mel (on threads,
-//! and on one for the ratio) and the per-frame windows, in audio seconds per second of compute
-//! ("x real time").
+//! and on one for the ratio), the networks' sub-frame log-mel and the per-frame windows, in audio
+//! seconds per second of compute ("x real time").
 //!
 //! `cargo bench -p audio2rig-core --bench features`. Needs ../shared/data (skipped without it).
 
@@ -10,6 +10,7 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use audio2rig_core::audio::{MelConfig, MelExtractor, decode_wav_bytes, frame_windows, resample};
+use audio2rig_core::nets::features::subframe_mel;
 
 const RUNS: usize = 7;
 
@@ -90,6 +91,8 @@ fn run(path: &Path, take: &str) -> Result<(), Box<dyn std::error::Error>> {
     let t_mel = time(|| mel.compute(&audio.samples));
     let t_mel1 = time(|| mel.compute_on(&audio.samples, 1));
     let t_win = time(|| frame_windows(&features, fps, n_frames, 0.0, 26));
+    let rate = 4;
+    let t_sub = time(|| subframe_mel(&features, fps, n_frames, 0.0, rate, features.floor));
 
     report("decode 16 kHz mono 16-bit", secs, t_decode16);
     report("decode + resample 48 kHz stereo 16-bit", secs, t_decode48);
@@ -104,6 +107,11 @@ fn run(path: &Path, take: &str) -> Result<(), Box<dyn std::error::Error>> {
         &format!("frame windows ({n_frames} frames x 53 x 80)"),
         secs,
         t_win,
+    );
+    report(
+        &format!("the networks' sub-frame log-mel ({n_frames} frames x {rate} x 80)"),
+        secs,
+        t_sub,
     );
     report("total 16 kHz: decode + log-mel", secs, t_decode16 + t_mel);
     report(

@@ -25,11 +25,14 @@ pub fn subframe_mel(
     let bands = mel.bands;
     let available = mel.frames.min(mel.data.len() / bands.max(1));
     let mut out = Vec::with_capacity(frames * rate * bands);
-    let read = |t: i64, b: usize| -> f32 {
+    let silent = vec![floor; bands];
+    // A mel frame's bands, or silence outside the audio; whole rows, so that the loop over the
+    // bands below is a plain loop over two slices (a take's features are 10-20 million values).
+    let row = |t: i64| -> &[f32] {
         if t < 0 || t as usize >= available {
-            floor
+            &silent
         } else {
-            mel.data[t as usize * bands + b].max(floor)
+            &mel.data[t as usize * bands..(t as usize + 1) * bands]
         }
     };
     for i in 0..frames {
@@ -37,15 +40,18 @@ pub fn subframe_mel(
             let time = offset_seconds + (i as f64 + (j as f64 + 0.5) / rate as f64) / fps;
             let pos = time * mel.frames_per_second;
             if !pos.is_finite() {
-                out.resize(out.len() + bands, floor);
+                out.extend_from_slice(&silent);
                 continue;
             }
             let base = pos.floor();
             let frac = (pos - base) as f32;
             let t = base as i64;
-            for b in 0..bands {
-                out.push(read(t, b) * (1.0 - frac) + read(t + 1, b) * frac);
-            }
+            let (a, b) = (row(t), row(t.saturating_add(1)));
+            out.extend(
+                a.iter()
+                    .zip(b)
+                    .map(|(&a, &b)| a.max(floor) * (1.0 - frac) + b.max(floor) * frac),
+            );
         }
     }
     out
@@ -179,6 +185,17 @@ mod tests {
         // Outside the audio: the floor; the floor also clamps quiet bands.
         let f = subframe_mel(&mel, 25.0, 1, -1.0, 1, 0.25);
         assert!(f.iter().all(|&v| v == 0.25));
+        // Across the last mel frame (99): towards the floor, band by band; then the floor.
+        let f = subframe_mel(&mel, 50.0, 2, 0.98, 2, -50.0);
+        let want = [
+            [98.5 * 1.0, 98.51],
+            [99.0 * 0.5 + -50.0 * 0.5, 99.01 * 0.5 + -50.0 * 0.5],
+            [-50.0, -50.0],
+            [-50.0, -50.0],
+        ];
+        for (got, want) in f.chunks(2).zip(want) {
+            assert!((got[0] - want[0]).abs() < 1e-3 && (got[1] - want[1]).abs() < 1e-3, "{f:?}");
+        }
     }
 
     #[test]
