@@ -162,7 +162,8 @@ impl Encoder {
     /// stops at the span's end and the reverse one starts at its start, since neither reads
     /// past those frames to give the span's values (a window's overlap each side is needed by
     /// one direction only; an eighth less of the GRU's work at inference). Frames outside the
-    /// span come back as zeros in the direction that skipped them.
+    /// span come back as zeros in the direction that skipped them (on the CPU; a GPU runs the
+    /// whole window).
     fn recur_in(&self, h: Tensor, extra: Option<&Tensor>, kept: Range<usize>) -> Tensor {
         let h = match extra {
             Some(e) => Tensor::cat(&[h, e.shallow_clone()], 2),
@@ -171,7 +172,9 @@ impl Encoder {
         let Some(gru) = &self.gru else { return h };
         let len = h.size()[1];
         let (lo, hi) = (kept.start as i64, kept.end as i64);
-        if lo == 0 && hi == len {
+        // A GPU keeps cuDNN's fused run of both directions, whose weights it flattens into one
+        // buffer for that call (one direction alone was not tried there: no GPU here).
+        if (lo == 0 && hi == len) || h.device().is_cuda() {
             return gru.seq(&h.contiguous()).0;
         }
         let state = Tensor::zeros([1, h.size()[0], self.gru_hidden], (h.kind(), h.device()));

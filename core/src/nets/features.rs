@@ -194,7 +194,10 @@ mod tests {
             [-50.0, -50.0],
         ];
         for (got, want) in f.chunks(2).zip(want) {
-            assert!((got[0] - want[0]).abs() < 1e-3 && (got[1] - want[1]).abs() < 1e-3, "{f:?}");
+            assert!(
+                (got[0] - want[0]).abs() < 1e-3 && (got[1] - want[1]).abs() < 1e-3,
+                "{f:?}"
+            );
         }
     }
 
