@@ -713,74 +713,69 @@ pub fn part_keys(
         SlopeSource::Keynet => TangentFilter::Model,
         SlopeSource::Decoded => TangentFilter::Clamped,
     });
-    dense
-        .channels
-        .iter()
-        .enumerate()
-        .map(|(c, name)| {
-            let mut values = controls::gaussian_smooth(&dense.values[c], sigma);
-            controls::filter_values(&mut values, filters.value.as_ref());
-            let n = values.len();
-            // A channel holding the emotion pose is keyed by the rule on its own curve: a key at
-            // each end, and where the emotion mix moves it (KeyNet reads the neutral curve,
-            // which holds still there).
-            let keying = match keying {
-                Keying::KeyNet | Keying::Auto if header.fallback.contains(name) => {
-                    Keying::Reduction
-                }
-                k => k,
-            };
-            let reduction = channel_rule(dense, &header.fallback, name, density);
-            let mut frames = match keying {
-                Keying::KeyNet | Keying::Auto => controls::pick_top_keys(
-                    &dense.key_prob[c],
-                    rule_frames[c].len(),
-                    min_spacing,
-                    &rule_frames[c],
-                ),
-                Keying::EveryFrame => (0..n).collect(),
-                Keying::Reduction => reduction
-                    .reduce(&values, 0.0)
-                    .iter()
-                    .map(|k| k.frame as usize)
-                    .collect(),
-            };
-            if let Some(rate) = filters.rate {
-                frames = controls::snap_to_rate(&frames, rate, n);
+    // The channels are keyed independently: on every core (a long take's keying is a tenth
+    // of `infer`'s time on one).
+    crate::parallel::map_in_order(&dense.channels, crate::parallel::cores(), |c, name| {
+        let mut values = controls::gaussian_smooth(&dense.values[c], sigma);
+        controls::filter_values(&mut values, filters.value.as_ref());
+        let n = values.len();
+        // A channel holding the emotion pose is keyed by the rule on its own curve: a key at
+        // each end, and where the emotion mix moves it (KeyNet reads the neutral curve,
+        // which holds still there).
+        let keying = match keying {
+            Keying::KeyNet | Keying::Auto if header.fallback.contains(name) => Keying::Reduction,
+            k => k,
+        };
+        let reduction = channel_rule(dense, &header.fallback, name, density);
+        let mut frames = match keying {
+            Keying::KeyNet | Keying::Auto => controls::pick_top_keys(
+                &dense.key_prob[c],
+                rule_frames[c].len(),
+                min_spacing,
+                &rule_frames[c],
+            ),
+            Keying::EveryFrame => (0..n).collect(),
+            Keying::Reduction => reduction
+                .reduce(&values, 0.0)
+                .iter()
+                .map(|k| k.frame as usize)
+                .collect(),
+        };
+        if let Some(rate) = filters.rate {
+            frames = controls::snap_to_rate(&frames, rate, n);
+        }
+        let keys = match settings.stepped {
+            Some(hold) => {
+                let frames = controls::stepped(&frames, hold, n);
+                controls::stepped_keys(&values, &frames, start_frame)
             }
-            let keys = match settings.stepped {
-                Some(hold) => {
-                    let frames = controls::stepped(&frames, hold, n);
-                    controls::stepped_keys(&values, &frames, start_frame)
-                }
-                // The rule's own keys and slopes, unless a rate or a tangent filter asks otherwise.
-                None if keying == Keying::Reduction
-                    && filters.rate.is_none_or(|r| r <= 1)
-                    && filters.tangent.is_none() =>
-                {
-                    reduction.reduce(&values, start_frame as f64)
-                }
-                None => {
-                    let tangent = match keying {
-                        Keying::KeyNet | Keying::Auto => tangent,
-                        _ => filters.tangent.unwrap_or(TangentFilter::Clamped),
-                    };
-                    let per_frame = dense
-                        .in_slope
-                        .get(c)
-                        .zip(dense.out_slope.get(c))
-                        .map(|(i, o)| (i.as_slice(), o.as_slice()));
-                    let slopes = Slopes::for_filter(tangent, per_frame);
-                    controls::keys_at(&values, &frames, start_frame, &slopes)
-                }
-            };
-            KeyChannel {
-                name: name.clone(),
-                part: dense.part.clone(),
-                keys,
+            // The rule's own keys and slopes, unless a rate or a tangent filter asks otherwise.
+            None if keying == Keying::Reduction
+                && filters.rate.is_none_or(|r| r <= 1)
+                && filters.tangent.is_none() =>
+            {
+                reduction.reduce(&values, start_frame as f64)
             }
-        })
-        .collect()
+            None => {
+                let tangent = match keying {
+                    Keying::KeyNet | Keying::Auto => tangent,
+                    _ => filters.tangent.unwrap_or(TangentFilter::Clamped),
+                };
+                let per_frame = dense
+                    .in_slope
+                    .get(c)
+                    .zip(dense.out_slope.get(c))
+                    .map(|(i, o)| (i.as_slice(), o.as_slice()));
+                let slopes = Slopes::for_filter(tangent, per_frame);
+                controls::keys_at(&values, &frames, start_frame, &slopes)
+            }
+        };
+        KeyChannel {
+            name: name.clone(),
+            part: dense.part.clone(),
+            keys,
+        }
+    })
 }
 
 #[cfg(test)]

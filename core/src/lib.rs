@@ -19,6 +19,7 @@ pub mod limits;
 pub mod manner_check;
 pub mod metrics;
 pub mod nets;
+pub mod parallel;
 pub mod plot;
 pub mod synthetic;
 

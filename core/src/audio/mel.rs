@@ -164,8 +164,7 @@ impl MelExtractor {
     /// into one run of frames per core: each frame depends on its samples alone, so the result
     /// is the same to the bit (a 30-minute take's features took a tenth of inference serially).
     pub fn compute(&mut self, samples: &[f32]) -> LogMel {
-        let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
-        self.compute_on(samples, threads.min(8))
+        self.compute_on(samples, crate::parallel::cores().min(8))
     }
 
     /// [`Self::compute`] on at most `threads` threads.

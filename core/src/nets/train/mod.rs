@@ -465,7 +465,7 @@ fn threads(config: &TrainConfig) -> usize {
     if config.threads > 0 {
         config.threads
     } else {
-        std::thread::available_parallelism().map_or(1, |n| n.get())
+        crate::parallel::cores()
     }
 }
 
