@@ -74,8 +74,9 @@ pub fn main() -> ExitCode {
         openmp_passive();
     }
     if let Command::Daemon(args) = &cli.command {
-        // Its own runtime; the local offset is read while the process has one thread.
-        return commands::daemon::run(args, cli.device);
+        // Its own runtime; the local offset is read while the process has one thread. It ends
+        // the process itself.
+        commands::daemon::run(args, cli.device)
     }
     match run(cli.command, cli.device) {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,6 +1,7 @@
 //! Drops: a WAV in a shot's audio2rig/in/ becomes a key file; the same WAV again makes no new
 //! job; a corrupt WAV gets an error file and the next drop is still keyed; a WAV written slowly
-//! is keyed once, after it is complete; SIGTERM stops the daemon cleanly.
+//! is keyed once, after it is complete; SIGTERM stops the daemon cleanly, a training under way
+//! included.
 
 use std::io::Write;
 use std::time::Duration;
@@ -225,4 +226,34 @@ fn a_drop_waits_for_the_first_model_and_is_regenerated_by_the_next() {
     wait_for("early keyed with model v2", long, Some(&d), || {
         keys::read(&out).is_ok_and(|k| k.model.version == 2)
     });
+}
+
+/// SIGTERM while a training runs: the training is abandoned (it runs again at the next start),
+/// and the process still exits cleanly. Its blocking thread is inside libtorch when the process
+/// ends, which once aborted the process on a freed tensor as C++'s static destructors ran.
+#[test]
+fn sigterm_while_training_is_a_clean_exit() {
+    for (round, wait_ms) in [500u64, 2000].into_iter().enumerate() {
+        let show = Show::new();
+        show.publish("sq010", "sh010", 1, 6.0);
+        show.publish("sq010", "sh020", 2, 6.0);
+        let mut d = DaemonProc::start(&show.config);
+        wait_for(
+            "a training enqueued",
+            Duration::from_secs(60),
+            Some(&d),
+            || d.log().contains("training enqueued"),
+        );
+        std::thread::sleep(Duration::from_millis(wait_ms));
+        assert!(
+            models(&d, "sam").0.is_none(),
+            "round {round}: the training was still running at SIGTERM"
+        );
+        let status = d.terminate(Duration::from_secs(20));
+        assert!(
+            status.is_some_and(|s| s.success()),
+            "round {round}: clean exit on SIGTERM mid-training: {status:?}\n{}",
+            d.log()
+        );
+    }
 }

@@ -1,7 +1,6 @@
 //! `audio2rig daemon`: its config, the role override, and the daemon's own runtime.
 
 use std::path::PathBuf;
-use std::process::ExitCode;
 
 use audio2rig_core::device::DeviceChoice;
 
@@ -16,8 +15,9 @@ pub struct DaemonArgs {
     pub role: Option<crate::service::config::Role>,
 }
 
-/// Runs the daemon until a signal stops it (docs/daemon.md).
-pub fn run(args: &DaemonArgs, device: DeviceChoice) -> ExitCode {
+/// Runs the daemon until a signal stops it (docs/daemon.md), then ends the process: 0 after a
+/// clean stop, 1 after an error.
+pub fn run(args: &DaemonArgs, device: DeviceChoice) -> ! {
     let (config, role) = (&args.config, args.role);
     let local_offset = time::UtcOffset::current_local_offset().unwrap_or(time::UtcOffset::UTC);
     let result = (|| -> anyhow::Result<()> {
@@ -41,11 +41,21 @@ pub fn run(args: &DaemonArgs, device: DeviceChoice) -> ExitCode {
         rt.shutdown_timeout(std::time::Duration::from_secs(1));
         result
     })();
-    match result {
-        Ok(()) => ExitCode::SUCCESS,
+    let code = match result {
+        Ok(()) => 0,
         Err(err) => {
             eprintln!("error: {err:#}");
-            ExitCode::FAILURE
+            1
         }
-    }
+    };
+    // A training abandoned at shutdown may still be inside libtorch on its thread. Ending the
+    // process the usual way runs C++'s static destructors under it, and libtorch then aborts on
+    // a freed tensor (seen in CI: SIGABRT after "daemon stopped"). The daemon has closed its
+    // database and released its lock by now; the logs go to stderr unbuffered.
+    use std::io::Write;
+    let _ = std::io::stdout().flush();
+    let _ = std::io::stderr().flush();
+    // SAFETY: `_exit` ends the process at once, without running atexit handlers or static
+    // destructors; nothing of this process is left to finish but the abandoned work.
+    unsafe { libc::_exit(code) }
 }
