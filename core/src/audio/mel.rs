@@ -176,19 +176,14 @@ impl MelExtractor {
             self.frames(samples, 0..frames)
         } else {
             let this = &*self;
-            std::thread::scope(|scope| {
-                let runs: Vec<_> = (0..frames)
-                    .step_by(per)
-                    .map(|t0| {
-                        scope.spawn(move || this.worker().frames(samples, t0..frames.min(t0 + per)))
-                    })
-                    .collect();
-                let mut data = Vec::with_capacity(frames * bands);
-                for run in runs {
-                    data.extend(run.join().unwrap_or_else(|e| std::panic::resume_unwind(e)));
-                }
-                data
+            let runs: Vec<_> = (0..frames)
+                .step_by(per)
+                .map(|t0| t0..frames.min(t0 + per))
+                .collect();
+            crate::parallel::map_in_order(&runs, runs.len(), |_, run| {
+                this.worker().frames(samples, run.clone())
             })
+            .concat()
         };
         LogMel {
             frames,

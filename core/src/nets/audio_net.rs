@@ -211,23 +211,13 @@ impl AudioEnsemble {
         if self.members.len() == 1 {
             return vec![self.members[0].forward_take(features, frames, rate)];
         }
-        let members: Vec<SharedNet> = self.members.iter().map(SharedNet).collect();
-        std::thread::scope(|scope| {
-            let running: Vec<_> = members
-                .iter()
-                .map(|m| {
-                    let features = features.shallow_clone();
-                    scope.spawn(move || {
-                        // Grad mode is per thread in libtorch.
-                        let _guard = tch::no_grad_guard();
-                        m.0.forward_take(&features, frames, rate)
-                    })
-                })
-                .collect();
-            running
-                .into_iter()
-                .map(|r| r.join().unwrap_or_else(|e| std::panic::resume_unwind(e)))
-                .collect()
+        let members: Vec<SharedNet> = (self.members.iter())
+            .map(|m| SharedNet(m, features.shallow_clone()))
+            .collect();
+        crate::parallel::map_in_order(&members, members.len(), |_, m| {
+            // Grad mode is per thread in libtorch.
+            let _guard = tch::no_grad_guard();
+            m.0.forward_take(&m.1, frames, rate)
         })
     }
 
@@ -246,13 +236,13 @@ impl AudioEnsemble {
     }
 }
 
-/// An AudioNet that several threads run at once for inference.
-struct SharedNet<'a>(&'a AudioNet);
+/// An AudioNet and the take's features, for one of the threads that run the members at once.
+struct SharedNet<'a>(&'a AudioNet, Tensor);
 
 // SAFETY: `Tensor` is not `Sync` because a tensor can be written in place. `SharedNet` is only
 // used by `outputs_take`, whose threads run `forward_take` without gradients: every op there
-// reads the weights and writes new tensors, and libtorch's reference counts are atomic, so
-// concurrent reads of the same weights are sound.
+// reads the weights and the features and writes new tensors, and libtorch's reference counts
+// are atomic, so concurrent reads of the same weights and features are sound.
 unsafe impl Sync for SharedNet<'_> {}
 // SAFETY: as above; `Tensor` itself is `Send`.
 unsafe impl Send for SharedNet<'_> {}
