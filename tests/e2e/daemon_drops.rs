@@ -1,7 +1,7 @@
 //! Drops: a WAV in a shot's audio2rig/in/ becomes a key file; the same WAV again makes no new
 //! job; a corrupt WAV gets an error file and the next drop is still keyed; a WAV written slowly
 //! is keyed once, after it is complete; SIGTERM stops the daemon cleanly, a training under way
-//! included.
+//! included, which runs again at the next start.
 
 use std::io::Write;
 use std::time::Duration;
@@ -233,16 +233,17 @@ fn a_drop_waits_for_the_first_model_and_is_regenerated_by_the_next() {
 /// ends, which once aborted the process on a freed tensor as C++'s static destructors ran.
 #[test]
 fn sigterm_while_training_is_a_clean_exit() {
-    for (round, wait_ms) in [500u64, 2000].into_iter().enumerate() {
+    let rounds = [500u64, 2000];
+    for (round, wait_ms) in rounds.into_iter().enumerate() {
         let show = Show::new();
         show.publish("sq010", "sh010", 1, 6.0);
         show.publish("sq010", "sh020", 2, 6.0);
         let mut d = DaemonProc::start(&show.config);
         wait_for(
-            "a training enqueued",
+            "a training started",
             Duration::from_secs(60),
             Some(&d),
-            || d.log().contains("training enqueued"),
+            || d.log().contains("training started"),
         );
         std::thread::sleep(Duration::from_millis(wait_ms));
         assert!(
@@ -250,10 +251,26 @@ fn sigterm_while_training_is_a_clean_exit() {
             "round {round}: the training was still running at SIGTERM"
         );
         let status = d.terminate(Duration::from_secs(20));
+        let log = d.log();
         assert!(
             status.is_some_and(|s| s.success()),
-            "round {round}: clean exit on SIGTERM mid-training: {status:?}\n{}",
-            d.log()
+            "round {round}: clean exit on SIGTERM mid-training: {status:?}\n{log}"
         );
+        // The training stopped at its next check and was waited for before the daemon stopped.
+        let stopped = log.find("training stopped");
+        assert!(
+            stopped.is_some_and(|at| log[at..].contains("audio2rig daemon stopped")),
+            "round {round}: the training was not waited for\n{log}"
+        );
+        // The job was handed back, not lost: the next start trains the character.
+        if round + 1 == rounds.len() {
+            let d = DaemonProc::start(&show.config);
+            wait_for(
+                "a model after the restart",
+                Duration::from_secs(180),
+                Some(&d),
+                || models(&d, "sam").0.is_some(),
+            );
+        }
     }
 }

@@ -103,8 +103,8 @@ impl Daemon {
         self.handle.clone()
     }
 
-    /// Stops: no new claims, running inference finishes, training is released; waits at most
-    /// `shutdown_timeout`.
+    /// Stops: no new claims, running inference finishes, training stops at its next check and is
+    /// released; waits at most `shutdown_timeout`.
     pub async fn stop(mut self) {
         let h = self.handle.clone();
         h.shutdown.trigger();

@@ -367,6 +367,7 @@ async fn run_training(
         let roots = h.config.roots.clone();
         let paths = h.config.paths.clone();
         super::blocking("training task", move || {
+            info!(target: LOG, character = %character.name, shots = shots.len(), "training started");
             let (takes, publish_sha256, failed) = load_takes(&roots, &paths, &shots);
             // Too little data trains anyway (a first model beats none), but says so.
             let data = DataSummary::of(&character, &takes);
@@ -387,15 +388,22 @@ async fn run_training(
                 steps,
                 cancel: &cancel,
             });
+            if let Err(engine::EngineError::Cancelled) = &trained {
+                info!(target: LOG, character = %character.name, "training stopped");
+            }
             (trained, failed, data)
         })
     };
+    tokio::pin!(work);
     tokio::select! {
-        r = work => r.map_err(|e| JobError::retryable(format!("training task failed: {e}"))),
+        r = &mut work => r.map_err(|e| JobError::retryable(format!("training task failed: {e}"))),
         _ = ctx.cancellation().cancelled() => {
-            // Shutdown (or the job was cancelled): stop the training at its next check and hand
-            // the job back; it starts over at the next start.
+            // Shutdown (or the lease was lost): stop the training at its next check (before an
+            // epoch) and wait for it, so that no thread is left inside libtorch when the process
+            // ends and no second training of the character overlaps it; the daemon's stop bounds
+            // the wait by `shutdown_timeout`. The job is handed back and starts over.
             cancel.store(true, Ordering::Relaxed);
+            let _ = work.await;
             Err(JobError::retryable("stopped: the daemon is shutting down"))
         }
     }
