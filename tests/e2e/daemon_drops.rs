@@ -228,9 +228,9 @@ fn a_drop_waits_for_the_first_model_and_is_regenerated_by_the_next() {
     });
 }
 
-/// SIGTERM while a training runs: the training is abandoned (it runs again at the next start),
-/// and the process still exits cleanly. Its blocking thread is inside libtorch when the process
-/// ends, which once aborted the process on a freed tensor as C++'s static destructors ran.
+/// SIGTERM while a training runs: the training stops at its next check and is waited for, the
+/// process exits cleanly, and the job runs again at the next start. A training left inside
+/// libtorch as the process ended once aborted it on a freed tensor (C++'s static destructors).
 #[test]
 fn sigterm_while_training_is_a_clean_exit() {
     let rounds = [500u64, 2000];

@@ -211,7 +211,9 @@ impl AudioEnsemble {
         if self.members.len() == 1 {
             return vec![self.members[0].forward_take(features, frames, rate)];
         }
-        let members: Vec<SharedNet> = (self.members.iter())
+        let members: Vec<SharedNet> = self
+            .members
+            .iter()
             .map(|m| SharedNet(m, features.shallow_clone()))
             .collect();
         crate::parallel::map_in_order(&members, members.len(), |_, m| {

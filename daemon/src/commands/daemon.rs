@@ -48,7 +48,7 @@ pub fn run(args: &DaemonArgs, device: DeviceChoice) -> ! {
             1
         }
     };
-    // A training abandoned at shutdown may still be inside libtorch on its thread. Ending the
+    // A training that did not stop within `shutdown_timeout` is still inside libtorch. Ending the
     // process the usual way runs C++'s static destructors under it, and libtorch then aborts on
     // a freed tensor (seen in CI: SIGABRT after "daemon stopped"). The daemon has closed its
     // database and released its lock by now; the logs go to stderr unbuffered.

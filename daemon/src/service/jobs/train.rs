@@ -400,8 +400,8 @@ async fn run_training(
         _ = ctx.cancellation().cancelled() => {
             // Shutdown (or the lease was lost): stop the training at its next check (before an
             // epoch) and wait for it, so that no thread is left inside libtorch when the process
-            // ends and no second training of the character overlaps it; the daemon's stop bounds
-            // the wait by `shutdown_timeout`. The job is handed back and starts over.
+            // ends and the worker's slot is not freed while it runs; the daemon's stop bounds the
+            // wait by `shutdown_timeout`. The job is handed back and starts over.
             cancel.store(true, Ordering::Relaxed);
             let _ = work.await;
             Err(JobError::retryable("stopped: the daemon is shutting down"))
