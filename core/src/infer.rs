@@ -129,6 +129,20 @@ impl Model {
         (samples as f64 / f64::from(crate::audio::TARGET_RATE) * self.header.fps).floor() as usize
     }
 
+    /// [`Self::frames_for`], or why `samples` of 16 kHz audio are too short to key (callers that
+    /// know the file put its name on the reason).
+    pub fn frames_or_reason(&self, samples: usize) -> Result<usize, String> {
+        match self.frames_for(samples) {
+            0 => Err(format!(
+                "the audio lasts {:.1} ms, shorter than one animation frame ({:.1} ms at {} fps)",
+                samples as f64 * 1e3 / f64::from(crate::audio::TARGET_RATE),
+                1e3 / self.header.fps,
+                self.header.fps
+            )),
+            frames => Ok(frames),
+        }
+    }
+
     /// Normalised sub-frame features `[frames * rate, bands]` of 16 kHz mono audio.
     pub fn features(&self, audio: &[f32], frames: usize) -> Result<Tensor> {
         features_tensor(
@@ -245,12 +259,11 @@ impl Model {
     /// Keys for every animated channel of 16 kHz mono `audio` with the settings' controls.
     pub fn infer(&self, audio: &[f32], opts: &InferOptions) -> Result<Vec<KeyChannel>> {
         opts.settings.validate()?;
-        let frames = opts.frames.unwrap_or_else(|| self.frames_for(audio.len()));
-        if frames == 0 {
-            return Err(Error::Invalid(
-                "the audio is shorter than one animation frame".into(),
-            ));
-        }
+        // An explicit count of 0 is refused by `check_frames` below.
+        let frames = match opts.frames {
+            Some(frames) => frames,
+            None => self.frames_or_reason(audio.len()).map_err(Error::Invalid)?,
+        };
         let fps = self.header.fps;
         crate::limits::check_frames(frames, fps, "frames")
             .and_then(|()| {

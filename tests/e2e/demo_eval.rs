@@ -92,6 +92,18 @@ fn demo_runs_end_to_end_and_says_it_is_synthetic() {
         stderr.contains("--frames is 999999999999, more than 24 h"),
         "{stderr}"
     );
+    // A WAV shorter than one frame is refused with its name and length.
+    let blip = dir.path().join("blip.wav");
+    audio2rig_core::audio::write_wav(&blip, &[0.1; 10], 16_000).unwrap();
+    let mut blip_args = infer(&[]);
+    blip_args[4] = blip.to_str().unwrap().to_string();
+    let refused = audio2rig_tests::run(&blip_args.iter().map(String::as_str).collect::<Vec<_>>());
+    let stderr = String::from_utf8_lossy(&refused.stderr);
+    assert!(!refused.status.success());
+    assert!(
+        stderr.contains("blip.wav: not a usable WAV file: the audio lasts 0.6 ms, shorter than one animation frame"),
+        "{stderr}"
+    );
     // `infer --anim` writes the .anim and, beside it, the .mel that selects its nodes.
     let anim_args = infer(&["--anim"]);
     audio2rig_tests::run_ok(&anim_args.iter().map(String::as_str).collect::<Vec<_>>());

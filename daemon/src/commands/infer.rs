@@ -205,6 +205,11 @@ fn read_reference(
 /// Infers keys for a WAV file with a loaded model.
 pub fn infer_file(model: &Model, wav: &Path, opts: &InferOptions) -> Result<Inferred> {
     let audio = load_wav(wav)?;
+    if opts.frames.is_none() {
+        model
+            .frames_or_reason(audio.samples.len())
+            .map_err(|reason| Error::wav(wav, reason))?;
+    }
     let sha256 = sha256_file(wav)?;
     let h = &model.header;
     let model_ref = ModelRef {
