@@ -81,10 +81,27 @@ pub fn main() -> ExitCode {
     match run(cli.command, cli.device) {
         Ok(()) => ExitCode::SUCCESS,
         Err(err) => {
-            eprintln!("error: {err:#}");
+            eprintln!("error: {}", report(&err));
             ExitCode::FAILURE
         }
     }
+}
+
+/// An error and its causes on one line, as `{:#}` writes them, less each cause the line already
+/// ends with: our error types write their source into their own message (a daemon's error file
+/// or log gets the whole story from `to_string`), so `{:#}` said an OS error twice.
+pub(crate) fn report(err: &anyhow::Error) -> String {
+    let mut line = String::new();
+    for cause in err.chain() {
+        let text = cause.to_string();
+        if line.is_empty() {
+            line = text;
+        } else if !line.ends_with(&text) {
+            line.push_str(": ");
+            line.push_str(&text);
+        }
+    }
+    line
 }
 
 fn init_logging(verbose: u8, json: bool) {
@@ -215,5 +232,17 @@ mod tests {
             let err = infer(&bad).unwrap_err();
             assert_eq!(err.kind(), clap::error::ErrorKind::InvalidValue, "{bad:?}");
         }
+    }
+
+    #[test]
+    fn an_error_report_says_each_cause_once() {
+        let missing = std::io::Error::from(std::io::ErrorKind::NotFound);
+        let os = missing.to_string();
+        let err = anyhow::Error::new(audio2rig_core::Error::io("fg/channel_names.npy", missing))
+            .context("importing fg");
+        let line = report(&err);
+        assert_eq!(line, format!("importing fg: fg/channel_names.npy: {os}"));
+        // `{:#}`, which the report replaces, said it twice.
+        assert_eq!(format!("{err:#}").matches(&os).count(), 2);
     }
 }

@@ -37,14 +37,15 @@ pub fn run(args: &DaemonArgs, device: DeviceChoice) -> ! {
                 device,
             },
         ));
-        // Training abandoned at shutdown runs on a blocking thread: do not wait for it.
+        // A training that outlived the stop's wait (`shutdown_timeout`) still runs on a blocking
+        // thread: do not wait for it.
         rt.shutdown_timeout(std::time::Duration::from_secs(1));
         result
     })();
     let code = match result {
         Ok(()) => 0,
         Err(err) => {
-            eprintln!("error: {err:#}");
+            eprintln!("error: {}", crate::cli::report(&err));
             1
         }
     };

@@ -298,6 +298,9 @@ pub fn import_facegood_take(
         units: None,
     };
     let anim = all_unitless(anim);
+    // Checked here as well as by `write_publish`, so that a NaN says which .npy holds it.
+    anim.validate()
+        .map_err(|e| Error::format(npy_path, e.to_string()))?;
     let audio_start_frame = opts.start_frame as f64;
     publish::check_audio_range(&anim, audio_start_frame, wav_seconds(wav)?, npy_path)?;
     let dir = write_publish(
@@ -683,6 +686,21 @@ mod tests {
             .to_string();
         assert!(
             e.contains("t1.npy") && e.contains("runs past the end of the audio"),
+            "{e}"
+        );
+
+        // A NaN in the take says which .npy holds it.
+        synthetic(src.path(), 30, 2.0);
+        let npy = src.path().join("t1.npy");
+        let mut bytes = std::fs::read(&npy).unwrap();
+        let end = bytes.len();
+        bytes[end - 8..].copy_from_slice(&f64::NAN.to_le_bytes());
+        std::fs::write(&npy, bytes).unwrap();
+        let e = import_facegood(src.path(), root.path(), "c", &opts)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("t1.npy: channel \"FgBlendShape.mouth_funnel_dl\": samples[29] is NaN"),
             "{e}"
         );
 
