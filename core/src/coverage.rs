@@ -1,7 +1,7 @@
 //! How much of a character's data there is: shots, minutes of audio, and per part how far each
 //! channel moves; and the warnings `audio2rig train` and the daemon's status give where it is too
-//! little to learn from (the thresholds and the figures behind them: docs/networks.md, "How much
-//! data"). A cast is counted per member, and as a whole.
+//! little to learn from (the thresholds and the figures behind them: docs/experiments.md, "How
+//! much data"). A cast is counted per member, and as a whole.
 
 use serde::{Deserialize, Serialize};
 

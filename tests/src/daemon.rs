@@ -231,6 +231,8 @@ fps = 24.0
 
 [training]
 quiet_period = "800ms"
+# A test that runs across 02:30 must not meet the nightly retrain of the defaults.
+nightly = "off"
 min_shots = 2
 effort = "quick"
 gate_tolerance = 1.0

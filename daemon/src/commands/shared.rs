@@ -10,14 +10,15 @@ use time::OffsetDateTime;
 
 /// The environment variable naming the database when `--db` is not given.
 pub const DB_ENV: &str = "AUDIO2RIG_DB";
-/// The database in the current folder when neither `--db` nor the variable is set.
-pub const DEFAULT_DB: &str = "audio2rig.sqlite";
+/// The database in the current folder when neither `--db` nor the variable is set: the daemon's
+/// default name, so that the commands run beside a daemon's config find its database.
+pub const DEFAULT_DB: &str = "audio2rig.db";
 
 /// Options shared by the database commands.
 #[derive(Debug, clap::Args)]
 pub struct DbArgs {
     /// The daemon's database: a SQLite file or a postgres:// URL [default: $AUDIO2RIG_DB, else
-    /// ./audio2rig.sqlite].
+    /// ./audio2rig.db, the daemon's default beside its config].
     #[arg(long, global = true, value_name = "PATH")]
     db: Option<PathBuf>,
     /// Print JSON for scripts instead of a table.

@@ -2,7 +2,7 @@
 //!
 //! | route | answers |
 //! |---|---|
-//! | `GET /health` | `{"status": "ok"}` |
+//! | `GET /health` | `{"status": "ok", "version": "..."}` |
 //! | `GET /status` | the status report (`audio2rig status` prints the same) |
 //! | `GET /results/{seq}/{shot}` | the shot's key files and error files |
 //! | `POST /preview` | keys for a WAV, directly: JSON `{"path": ..., "character": ..., "settings": {...}}` or `{"wav_base64": ...}`, or the WAV bytes as the body (`Content-Type: audio/wav`) with `?character=...&settings=<json>` |
@@ -33,8 +33,6 @@ use tracing::warn;
 
 use crate::service::state::Handle;
 
-/// The log target this code had before daemon/src was split into folders (log lines stay as
-/// they were).
 mod guard;
 mod preview;
 mod results;
@@ -45,6 +43,8 @@ use preview::preview;
 pub(crate) use results::MAX_RESULT_BYTES;
 use results::results;
 
+/// The log target this code had before daemon/src was split into folders (log lines stay as
+/// they were).
 const LOG: &str = "audio2rig_daemon::api";
 
 /// The largest request body (a WAV, or a JSON request with the WAV in base64).

@@ -144,7 +144,8 @@ pub struct LimitsConfig {
 pub struct TrainingConfig {
     /// A retrain starts this long after the last new publish of the character.
     pub quiet_period: Duration,
-    /// Local time of the nightly full retrain (`HH:MM`), or none.
+    /// Local time of the nightly full retrain (`HH:MM`; 02:30 unless the config says), or none
+    /// (`"off"`).
     pub nightly: Option<(u8, u8)>,
     /// With `nightly` off, the local time trainings that died are retried every night.
     pub retry_dead: Option<(u8, u8)>,
@@ -156,7 +157,7 @@ pub struct TrainingConfig {
     pub keep_versions: usize,
     /// Passed to the learning core: a size of training effort (`quick`, `normal`, `full`).
     pub effort: crate::service::engine::Effort,
-    /// Training steps, overriding the effort's default.
+    /// Caps every network's epochs (the effort's schedules, at most this many).
     pub steps: Option<u32>,
 }
 
@@ -317,6 +318,13 @@ mod tests {
         assert!(c.database.file().unwrap().ends_with("audio2rig.db"));
         assert_eq!((c.role, c.kinds.len()), (Role::All, 3));
         assert_eq!(c.characters["sam"].fps, 24.0);
+        assert_eq!(c.training.nightly, Some((2, 30)));
+        assert_eq!(c.training.retry_dead, Some((2, 30)));
+        // The tools' database default is the daemon's, in the current folder.
+        assert_eq!(
+            crate::commands::shared::DEFAULT_DB,
+            c.database.file().unwrap().file_name().unwrap()
+        );
         assert!(c.api.address.ip().is_loopback());
         assert_eq!(parse_duration("1.5s").unwrap(), Duration::from_millis(1500));
         assert_eq!(parse_duration("10m").unwrap(), Duration::from_secs(600));
@@ -348,6 +356,15 @@ mod tests {
         assert_eq!(c.training.nightly, Some((2, 30)));
         assert_eq!(c.watcher, Watcher::Native);
         assert_eq!(c.api.address.port(), 7450);
+    }
+
+    #[test]
+    fn the_nightly_retrain_can_be_turned_off() {
+        let c = config("roots = [\"show\"]\n[training]\nnightly = \"off\"\n").unwrap();
+        assert_eq!(c.training.nightly, None);
+        assert_eq!(c.training.retry_dead, Some((2, 30)));
+        let c = config("roots = [\"show\"]\n[training]\nnightly = \"23:05\"\n").unwrap();
+        assert_eq!(c.training.nightly, Some((23, 5)));
     }
 
     #[test]

@@ -410,8 +410,10 @@ impl Reader<'_> {
 
     /// `[training]`.
     fn training(&self, t: &RawTraining) -> Result<TrainingConfig, ConfigError> {
+        // On by default: the product retrains nightly as well as after publishes.
         let nightly = match t.nightly.as_deref() {
-            None | Some("") | Some("off") => None,
+            None => Some((2, 30)),
+            Some("") | Some("off") => None,
             Some(v) => Some(parse_hhmm(v).map_err(|m| self.invalid("training.nightly", m))?),
         };
         let retry_dead = match t.retry_dead.as_deref() {
