@@ -1,4 +1,4 @@
-//! A SYNTHETIC cast, cross-validated (docs/networks.md, "Casts"): two characters on one rig with
+//! A SYNTHETIC cast, cross-validated (docs/character.md and docs/experiments.md, "Casts"): two characters on one rig with
 //! different habits (ann: small jaw, on 1s; bob: big jaw, on 2s, lip corners that widen with the
 //! jaw), each take held out in turn, for three ways to train: one model per character, one shared
 //! model that does not know who speaks, and the cast's model conditioned on the member. Then the

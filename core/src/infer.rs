@@ -89,7 +89,7 @@ pub struct InferOptions {
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 #[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 pub enum Keying {
-    /// Per part, whichever of KeyNet and the reduction rule scored better on the validation take
+    /// Per part, whichever of KeyNet and the reduction rule rebuilt the held-out takes better
     /// (recorded in the bundle).
     #[default]
     Auto,

@@ -1,4 +1,4 @@
-//! The key rate on a new take (docs/networks.md, "Key rate"). The rate was fitted on held-out
+//! The key rate on a new take (docs/networks.md, "Inference and the key file"). The rate was fitted on held-out
 //! takes, each decoded by the one AudioNet that did not train on it; the key file is made from
 //! the mean of every member's curve, which is smoother (their errors partly cancel), so the rule
 //! at the fitted rate puts fewer keys on it than the animators would. On each take, the rule

@@ -1,6 +1,6 @@
 //! The model bundle: one self-describing file holding, for every trained face part of a character,
 //! the three networks' weights with everything needed to use them (channel lists, normalisation,
-//! hyper-parameters, calibrated key threshold), plus the training manifest, validation metrics and
+//! hyper-parameters, the key rate and slope source), plus the training manifest, validation metrics and
 //! lineage (parent model).
 //!
 //! Layout (little-endian):
@@ -13,7 +13,8 @@
 //!                                empty = absent)
 //! sha256 of everything above     32 bytes
 //! ```
-//! The queue stores the same bytes as an opaque SQLite blob ([`Bundle::to_bytes`]).
+//! The model store keeps the same bytes as an opaque blob (SQLite `BLOB`, PostgreSQL `BYTEA`) or
+//! as a file in a bundle folder ([`Bundle::to_bytes`]).
 
 use std::collections::BTreeMap;
 use std::io::Cursor;
@@ -146,8 +147,8 @@ pub struct PartHeader {
     pub constants: BTreeMap<String, f64>,
     pub has_audio_net: bool,
     pub has_key_net: bool,
-    /// Peak-picking threshold on KeyNet's key probability that gives the validation take's truth
-    /// key count (a record: inference takes its count from the decoded curve of each take).
+    /// Unused (training writes 0.5): kept so that bundles still read. KeyNet's key count comes
+    /// from the decoded curve of each take at inference.
     pub key_threshold: f64,
     pub slopes: SlopeSource,
     /// Where the key file's frames come from: KeyNet where it trained (the takes carried the

@@ -2,10 +2,10 @@
 //! window of the networks' own sub-frame log-mel around each frame to a part's values. The
 //! part's curve takes a share of it: the two err differently (on FACEGOOD's worst fold ridge is
 //! nearer the truth's amplitude, the networks' timing better), so a blend beats either alone.
-//! A conditioned cast has none by default: one linear map for every member pulls each towards the
-//! others' amplitude (the synthetic cast's jaw-range ratio fell below the test's 1.3 with a share
-//! of 0.2). With `audio.ridge_cast` it has one head per member, each fit mostly on that member's
-//! own takes (`train::ridge_blend`).
+//! A conditioned cast has one head per member (`audio.ridge_cast`, on by default), each fit mostly
+//! on that member's own takes (`train::ridge_blend`): one linear map for every member pulls each
+//! towards the others' amplitude (the synthetic cast's jaw-range ratio fell below the test's 1.3
+//! with a share of 0.2). With `audio.ridge_cast` off it has none.
 //!
 //! Its weights are variables of the part's AudioNet store (not trained by gradient), so they
 //! travel in the AudioNet blob of the bundle.

@@ -92,8 +92,8 @@ pub struct InferArgs {
     /// Also write the channels that never move in training, at their constant.
     #[arg(long)]
     pub constants: bool,
-    /// Where keys come from: auto (per face part, whichever scored better on the validation
-    /// take: recorded in the model), keynet (KeyNet's keys), reduction (the reduction rule on the
+    /// Where keys come from: auto (per face part, whichever rebuilt the held-out takes better:
+    /// recorded in the model), keynet (KeyNet's keys), reduction (the reduction rule on the
     /// decoded curve) or every-frame (the decoded curve baked).
     #[arg(long, value_enum, default_value = "auto")]
     pub keying: Keying,

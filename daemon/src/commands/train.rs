@@ -29,8 +29,8 @@ pub struct TrainArgs {
     /// with the default emotions and parts.
     #[arg(long)]
     pub character: Option<PathBuf>,
-    /// The take that validates (early stopping, key threshold): a substring of its name;
-    /// default: the last one found.
+    /// The take the first AudioNet holds out (a substring of its name); default: the last one
+    /// found.
     #[arg(long)]
     pub validation: Option<String>,
     /// Training config (JSON or TOML, any subset of the fields; docs/networks.md).
