@@ -10,7 +10,8 @@
 //! one-shot case; `--no-one-shot` skips that alone); `--no-member-head` and `--no-key-rate`
 //! train without `audio.member_head` or `keys.fit_rate` (both on by default; `--member-head` is
 //! accepted and changes nothing), `--no-ridge-cast` trains the conditioned cast without its ridge
-//! head per member (`audio.ridge_cast`, on by default), and
+//! head per member (`audio.ridge_cast`, on by default), `--member-input` trains it with
+//! `audio.member_input` (off by default), and
 //! `--member-head-rate K`, `--calibrate MODE`, `--calibrate-max-gain G` and `--fallback-z Z` set
 //! `audio.member_head_rate`, `audio.calibrate`, `audio.calibrate_max_gain` and
 //! `audio.fallback_z`. Prints a table per
@@ -86,6 +87,7 @@ fn args() -> Args {
         }
     }
     a.config.audio.member_head = !argv_has("--no-member-head");
+    a.config.audio.member_input = argv_has("--member-input");
     a.config.keys.fit_rate = !argv_has("--no-key-rate");
     a.config.audio.ridge_cast = !argv_has("--no-ridge-cast");
     a

@@ -21,6 +21,8 @@ fn micro() {
     let net = AudioNet::new(&vs.root(), (80, 32, 25), 0, &cfg.audio);
     let mut opt = nn::Adam::default().build(&vs, 1e-3).unwrap();
     let x = Tensor::randn([16, 96 * 4, 80], (Kind::Float, Device::Cpu));
+    // Outside a cast the condition is not read by AudioNet's encoder.
+    let cond = Tensor::zeros([16, 96, 1], (Kind::Float, Device::Cpu));
     let drops = dropout::generator(1);
     for (name, train) in [("fwd", false), ("fwd+bwd", true)] {
         for i in 0..4 {
@@ -30,7 +32,7 @@ fn micro() {
             } else {
                 Dropout::Off
             };
-            let y = net.forward(&x, &drop);
+            let y = net.forward(&x, &cond, &drop);
             if train {
                 opt.backward_step(&y.latent.square().mean(Kind::Float));
             }

@@ -366,7 +366,7 @@ pub fn part_dense(
     rate: usize,
 ) -> PartDense {
     let _guard = tch::no_grad_guard();
-    let outs = nets.audio.outputs_take(features, frames, rate);
+    let outs = nets.audio.outputs_take(features, frames, rate, cond);
     let mut dense = dense_from_outputs(nets, header, &outs, features, frames, cond, rate);
     let speaker = condition::speaker(cond, nets.keys.members);
     let ridge = match (&header.ridge, nets.ridge_for(speaker)) {

@@ -82,6 +82,8 @@ pub struct AudioNet {
     out: nn::Linear,
     residual: Option<nn::Linear>,
     member: Option<MemberHead>,
+    /// Member columns the GRU reads beside the audio (0: none; `audio.member_input`).
+    member_input: i64,
     output: AudioOutput,
     dropout: f64,
 }
@@ -94,7 +96,8 @@ impl AudioNet {
         members: i64,
         cfg: &AudioNetConfig,
     ) -> Self {
-        let encoder = Encoder::new(&(p / "encoder"), bands, 0, &cfg.encoder);
+        let member_input = if cfg.member_input { members } else { 0 };
+        let encoder = Encoder::new(&(p / "encoder"), bands, member_input, &cfg.encoder);
         let hidden = nn::linear(
             p / "hidden",
             encoder.out_dim,
@@ -126,23 +129,39 @@ impl AudioNet {
             out,
             residual,
             member,
+            member_input,
             output: cfg.output,
             dropout: cfg.encoder.dropout,
         }
     }
 
-    /// `[batch, frames * rate, bands]` -> `[batch, frames, ..]`.
-    pub fn forward(&self, x: &Tensor, drop: &Dropout) -> AudioOut {
-        self.head(&self.encoder.forward(x, None, drop), drop)
+    /// The member columns of condition `cond` `[.., frames, condition]` that the GRU reads
+    /// (`audio.member_input`), if it reads any.
+    fn extra(&self, cond: &Tensor) -> Option<Tensor> {
+        (self.member_input > 0).then(|| super::condition::member_columns(cond, self.member_input))
+    }
+
+    /// `[batch, frames * rate, bands]` under condition `cond` `[batch, frames, condition]` ->
+    /// `[batch, frames, ..]`.
+    pub fn forward(&self, x: &Tensor, cond: &Tensor, drop: &Dropout) -> AudioOut {
+        let extra = self.extra(cond);
+        self.head(&self.encoder.forward(x, extra.as_ref(), drop), drop)
     }
 
     /// A whole take's features `[frames * rate, bands]` -> `[frames, ..]` (no dropout; the
     /// encoder's [`Encoder::forward_take`]).
-    pub fn forward_take(&self, features: &Tensor, frames: usize, rate: usize) -> AudioOut {
+    pub fn forward_take(
+        &self,
+        features: &Tensor,
+        frames: usize,
+        rate: usize,
+        cond: &Tensor,
+    ) -> AudioOut {
         let latent_dim = self.out.ws.size()[0];
+        let extra = self.extra(cond);
         let y = self
             .encoder
-            .forward_take(features, None, frames, rate, &|h| {
+            .forward_take(features, extra.as_ref(), frames, rate, &|h| {
                 let o = self.head(h, &Dropout::Off);
                 match o.residual {
                     Some(r) => Tensor::cat(&[o.latent, r], -1),
@@ -200,26 +219,34 @@ impl AudioEnsemble {
         rate: usize,
         cond: &Tensor,
     ) -> Tensor {
-        let outs = self.outputs_take(features, frames, rate);
+        let outs = self.outputs_take(features, frames, rate, cond);
         mean_values(&outs, cvae, cond)
     }
 
     /// Every member's output on a whole take, the members on threads of their own: one
     /// member's passes are too small to keep a second core busy, and inference speed (500x real
     /// time and more) is part of the product.
-    pub fn outputs_take(&self, features: &Tensor, frames: usize, rate: usize) -> Vec<AudioOut> {
+    /// `cond` `[frames, condition]`: what a cast's members read beside the audio
+    /// (`audio.member_input`).
+    pub fn outputs_take(
+        &self,
+        features: &Tensor,
+        frames: usize,
+        rate: usize,
+        cond: &Tensor,
+    ) -> Vec<AudioOut> {
         if self.members.len() == 1 {
-            return vec![self.members[0].forward_take(features, frames, rate)];
+            return vec![self.members[0].forward_take(features, frames, rate, cond)];
         }
         let members: Vec<SharedNet> = self
             .members
             .iter()
-            .map(|m| SharedNet(m, features.shallow_clone()))
+            .map(|m| SharedNet(m, features.shallow_clone(), cond.shallow_clone()))
             .collect();
         crate::parallel::map_in_order(&members, members.len(), |_, m| {
             // Grad mode is per thread in libtorch.
             let _guard = tch::no_grad_guard();
-            m.0.forward_take(&m.1, frames, rate)
+            m.0.forward_take(&m.1, frames, rate, &m.2)
         })
     }
 
@@ -230,16 +257,18 @@ impl AudioEnsemble {
         features: &Tensor,
         frames: usize,
         rate: usize,
+        cond: &Tensor,
     ) -> Vec<AudioOut> {
         self.members
             .iter()
-            .map(|m| m.forward_take(features, frames, rate))
+            .map(|m| m.forward_take(features, frames, rate, cond))
             .collect()
     }
 }
 
-/// An AudioNet and the take's features, for one of the threads that run the members at once.
-struct SharedNet<'a>(&'a AudioNet, Tensor);
+/// An AudioNet, the take's features and its condition, for one of the threads that run the
+/// members at once.
+struct SharedNet<'a>(&'a AudioNet, Tensor, Tensor);
 
 // SAFETY: `Tensor` is not `Sync` because a tensor can be written in place. `SharedNet` is only
 // used by `outputs_take`, whose threads run `forward_take` without gradients: every op there
@@ -308,8 +337,9 @@ mod tests {
         let frames = (data::INFER_BATCH + 3) * data::INFER_CHUNK;
         let features = Tensor::randn([(frames * 4) as i64, 80], (Kind::Float, Device::Cpu));
         let _guard = tch::no_grad_guard();
-        let threaded = ensemble.outputs_take(&features, frames, 4);
-        let serial = ensemble.outputs_take_serial(&features, frames, 4);
+        let cond = Tensor::zeros([frames as i64, 1], (Kind::Float, Device::Cpu));
+        let threaded = ensemble.outputs_take(&features, frames, 4, &cond);
+        let serial = ensemble.outputs_take_serial(&features, frames, 4, &cond);
         assert_eq!(threaded.len(), 3);
         for (t, s) in threaded.iter().zip(&serial) {
             assert_eq!(t.latent.size(), vec![frames as i64, 4]);
@@ -317,5 +347,31 @@ mod tests {
         }
         // The members differ (each has its own weights), so the comparison above means something.
         assert!(!threaded[0].latent.equal(&threaded[1].latent));
+    }
+
+    /// With `audio.member_input` the GRU reads the member's one-hot: the same audio gives each
+    /// member its own curve before any head. Without it the condition is not read there.
+    #[test]
+    fn the_member_input_reaches_the_encoder_only_when_asked() {
+        let _turn = crate::nets::turn::seeded(7);
+        let _guard = tch::no_grad_guard();
+        let frames = 40;
+        let features = Tensor::randn([(frames * 4) as i64, 80], (Kind::Float, Device::Cpu));
+        // One emotion column, then two members' one-hot.
+        let member = |m: usize| {
+            let c = Tensor::zeros([frames as i64, 3], (Kind::Float, Device::Cpu));
+            let _ = c.narrow(1, 1 + m as i64, 1).fill_(1.0);
+            c
+        };
+        for input in [false, true] {
+            let mut cfg = TrainConfig::tiny().audio;
+            cfg.member_input = input;
+            let vs = nn::VarStore::new(Device::Cpu);
+            let net = AudioNet::new(&vs.root(), (80, 4, 6), 2, &cfg);
+            let a = net.forward_take(&features, frames, 4, &member(0)).latent;
+            let b = net.forward_take(&features, frames, 4, &member(1)).latent;
+            assert_eq!(a.size(), vec![frames as i64, 4]);
+            assert_eq!(!a.equal(&b), input, "member_input {input}");
+        }
     }
 }

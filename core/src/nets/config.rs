@@ -431,6 +431,13 @@ pub struct AudioNetConfig {
     /// ann's amplitude. Within 0-`MAX_MEMBER_HEAD_RATE` exclusive of 0; bundles from before read 1.
     #[serde(default = "one_f64")]
     pub member_head_rate: f64,
+    /// A conditioned cast: the member's one-hot joins the audio features before the GRU, as
+    /// KeyNet's does, so that a member's style can shape the whole curve and not only scale it
+    /// (a gain per channel cannot drop the part of one member's mouth width that another's
+    /// widens with the jaw). Off, an experiment (docs/experiments.md, "Casts"); bundles from
+    /// before read false.
+    #[serde(default)]
+    pub member_input: bool,
     /// A channel whose curve correlates with the truth by at most this, in the mean over the
     /// members' held-out takes where the truth moves, does not follow the audio: it holds the emotion-conditioned mean pose, with few
     /// keys. (Correlation, not skill: a channel the audio drives but whose held-out amplitude is
@@ -564,6 +571,7 @@ impl Default for AudioNetConfig {
             output: AudioOutput::Direct,
             member_head: true,
             member_head_rate: 10.0,
+            member_input: false,
             fallback_corr: 0.1,
             fallback_z: 2.0,
             calibrate: Calibrate::Off,

@@ -223,7 +223,7 @@ impl<'a> MemberData<'a> {
         let mut step = |rng: &mut Rng| {
             let b = data::sample_batch(&takes, rng, ac.batch, len, self.rate);
             let x = augment(&b.features, &ac.augment, &self.bands, rng);
-            let out = audio.forward(&x, &Dropout::On(&drops));
+            let out = audio.forward(&x, &b.cond, &Dropout::On(&drops));
             let mut loss = Tensor::zeros([], (Kind::Float, self.device));
             if ac.latent_weight > 0.0
                 && let Some(lat) = &b.latent

@@ -363,7 +363,7 @@ fn score_held_out(
             .map(|(k, &h)| {
                 let t = &tensors[h];
                 let f = t.features.as_ref().expect("held-out takes have audio");
-                let out = nets.audio.members[k].forward_take(f, t.frames, rate);
+                let out = nets.audio.members[k].forward_take(f, t.frames, rate, &t.cond);
                 dense_from_outputs(nets, header, &[out], f, t.frames, &t.cond, rate)
             })
             .collect()
