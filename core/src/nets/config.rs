@@ -786,6 +786,7 @@ mod tests {
     fn casts_get_the_member_head_by_default_but_not_in_bundles_from_before() {
         assert!(AudioNetConfig::default().member_head);
         assert!(!from_before::<AudioNetConfig>("member_head").member_head);
+        assert!(!from_before::<AudioNetConfig>("member_input").member_input);
         // A member head from before its rate moved at the rate of every other variable.
         assert_eq!(
             from_before::<AudioNetConfig>("member_head_rate").member_head_rate,
