@@ -226,6 +226,7 @@ impl AudioEnsemble {
     /// Every member's output on a whole take, the members on threads of their own: one
     /// member's passes are too small to keep a second core busy, and inference speed (500x real
     /// time and more) is part of the product.
+    ///
     /// `cond` `[frames, condition]`: what a cast's members read beside the audio
     /// (`audio.member_input`).
     pub fn outputs_take(
@@ -236,7 +237,7 @@ impl AudioEnsemble {
         cond: &Tensor,
     ) -> Vec<AudioOut> {
         if self.members.len() == 1 {
-            return vec![self.members[0].forward_take(features, frames, rate, cond)];
+            return self.outputs_take_serial(features, frames, rate, cond);
         }
         let members: Vec<SharedNet> = self
             .members
